@@ -1,0 +1,55 @@
+"""heatbench: compare numerical methods for transient heat conduction side by side.
+
+The public API: value objects (:class:`Box`, :class:`Material`, :class:`Dirichlet`,
+:class:`Neumann`, :class:`Problem`), the :class:`Solver` interface and its
+:class:`Solution`, the registry, and :func:`run_study`.
+"""
+
+from .problem import Box, Dirichlet, Material, Neumann, Problem, evaluate_field, line_points
+from .registry import (
+    get_problem,
+    get_reference,
+    get_solver,
+    list_problems,
+    list_solvers,
+    register_problem,
+    register_reference,
+    register_solver,
+    solver_status,
+)
+from .solution import Solution
+from .solver import ParameterError, Solver
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Box",
+    "Dirichlet",
+    "Material",
+    "Neumann",
+    "ParameterError",
+    "Problem",
+    "Solution",
+    "Solver",
+    "Study",
+    "evaluate_field",
+    "get_problem",
+    "get_reference",
+    "get_solver",
+    "line_points",
+    "list_problems",
+    "list_solvers",
+    "register_problem",
+    "register_reference",
+    "register_solver",
+    "run_study",
+    "solver_status",
+]
+
+
+def __getattr__(name: str):  # run_study pulls in pandas; keep `import comparison` light
+    if name in {"run_study", "Study"}:
+        from . import harness
+
+        return getattr(harness, name)
+    raise AttributeError(name)
