@@ -1,0 +1,301 @@
+"""The ``heatbench`` command line: ``list``, ``run``, ``run-all``, ``report``.
+
+Bad input (an unknown name, an impossible parameter, a non-numeric value) ends with one
+line naming it and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+
+
+class InputError(Exception):
+    """Bad command-line input; the message is the whole story."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="heatbench",
+        description="Compare numerical methods for transient heat conduction against exact solutions.",
+    )
+    p.add_argument("--version", action="version", version=f"heatbench {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    sub.add_parser("list", help="problems and solvers, with availability",
+                   description="List the registered problems and solvers, and whether each solver can run here.")
+
+    r = sub.add_parser("run", help="run one problem with one or more solvers",
+                       description="Run PROBLEM with every --solver at every --resolution and write runs.csv, "
+                                   "values.csv, report.md, figures and results.sqlite into --out.")
+    r.add_argument("problem", metavar="PROBLEM", help="a registered problem (see `heatbench list`)")
+    r.add_argument("--solver", "-s", action="append", required=True, metavar="S", help="a solver; repeat for more")
+    r.add_argument("--resolution", "-n", action="append", metavar="N",
+                   help="points along the shortest edge (>= 3); repeat for more (default 21)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="a parameter for every solver that has it, or SOLVER.KEY=VALUE for one; "
+                        "comma-separated values are swept (--set seed=0,1,2)")
+    r.add_argument("--times", metavar="T1,T2", help="replace the problem's output times")
+    r.add_argument("--out", metavar="DIR", help="output folder (default results/PROBLEM)")
+    _executor_args(r)
+
+    a = sub.add_parser("run-all", help="run the paper reproduction study",
+                       description="Run the study file (default: the Jiang et al. 2011 reproduction) and write "
+                                   "its report into --out.")
+    a.add_argument("--out", metavar="DIR", default="reports/jiang2011", help="output folder (default %(default)s)")
+    a.add_argument("--quick", action="store_true", help="coarse resolutions and fewer seeds, for a first look")
+    a.add_argument("--study", metavar="FILE", help="a study TOML file (default cases/studies/jiang2011.toml)")
+    _executor_args(a)
+
+    rep = sub.add_parser("report", help="rewrite the tables and figures from a results folder",
+                         description="Rewrite runs.csv, values.csv, report.md and the figures of DIR from its "
+                                     "results.sqlite.")
+    rep.add_argument("dir", metavar="DIR", help="a folder written by `run` or `run-all`")
+    return p
+
+
+def _executor_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", choices=("serial", "process", "dask"), default="serial",
+                   help="where runs execute (default %(default)s)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a dask scheduler address (with --executor dask)")
+    p.add_argument("--workers", type=int, metavar="K", help="worker processes for process/dask executors")
+    p.add_argument("--timeout", type=float, metavar="SECONDS", help="time limit per run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+# -- parsing helpers -------------------------------------------------------------------------
+def _number_or_text(v: str) -> Any:
+    s = v.strip()
+    if s.lower() in {"true", "false"}:
+        return s.lower() == "true"
+    try:
+        f = float(s)
+    except ValueError:
+        return s
+    return int(f) if f.is_integer() and "." not in s and "e" not in s.lower() else f
+
+
+def parse_sets(sets: Sequence[str], solvers: Sequence[str]) -> dict[str, Any]:
+    """``["dt=1e-5", "fo-ssph.h_factor=1.1", "seed=0,1"]`` -> the ``params`` of :func:`run_study`.
+
+    A bare key goes to every solver that has the parameter; a key no named solver has is
+    an error.
+    """
+    from .registry import get_solver
+
+    classes = {s: get_solver(s) for s in solvers}
+    params: dict[str, dict[str, Any]] = {s: {} for s in solvers}
+    for item in sets:
+        if "=" not in item:
+            raise InputError(f"--set {item!r} is not KEY=VALUE")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        parts = [p for p in raw.split(",")]
+        value: Any = [_raw(p) for p in parts] if len(parts) > 1 else _raw(raw)
+        if "." in key:
+            sname, pkey = key.split(".", 1)
+            if sname not in classes:
+                raise InputError(f"--set {item!r}: {sname!r} is not one of the solvers of this run")
+            targets = [sname]
+            if pkey not in classes[sname].parameters:
+                known = ", ".join(sorted(classes[sname].parameters))
+                raise InputError(f"--set {item!r}: {sname} has no parameter {pkey!r} (parameters: {known})")
+        else:
+            pkey = key
+            targets = [s for s, c in classes.items() if pkey in c.parameters]
+            if not targets:
+                raise InputError(f"--set {item!r}: no solver of this run has a parameter {pkey!r}")
+        for s in targets:
+            params[s][pkey] = value
+    return params
+
+
+def _raw(v: str) -> Any:
+    """Leave parsing to each solver's declared parameter types; keep strings as given."""
+    return v.strip()
+
+
+def _resolutions(raw: Sequence[str] | None) -> list[int]:
+    out = []
+    for item in raw or ["21"]:
+        for part in str(item).split(","):
+            try:
+                f = float(part)
+            except ValueError:
+                raise InputError(f"--resolution {part!r} is not an integer") from None
+            if not f.is_integer() or f < 3:
+                raise InputError(f"--resolution {part!r} must be an integer of at least 3")
+            out.append(int(f))
+    return out
+
+
+def _times(raw: str | None) -> tuple[float, ...] | None:
+    if raw is None:
+        return None
+    try:
+        times = tuple(float(t) for t in raw.split(",") if t.strip())
+    except ValueError:
+        raise InputError(f"--times {raw!r} is not a comma-separated list of numbers") from None
+    if not times or any(t <= 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+        raise InputError(f"--times {raw!r} must be positive and increasing")
+    return times
+
+
+# -- commands ---------------------------------------------------------------------------------
+def cmd_list(args: argparse.Namespace) -> int:
+    from .registry import broken_modules, get_problem, list_problems, list_solvers, solver_status
+
+    print("Problems:")
+    for name in list_problems():
+        try:
+            p = get_problem(name)
+            desc = f"{p.dim}D, t = {', '.join(f'{t:g}' for t in p.output_times)}; {p.describe()}"
+        except Exception as exc:  # a broken factory is listed, not raised
+            desc = f"cannot be built: {exc}"
+        print(f"  {name:<22} {desc}")
+    print("Solvers:")
+    for name in list_solvers():
+        st = solver_status(name)
+        state = "available" if st.available else f"unavailable: {st.reason}"
+        print(f"  {name:<22} {state}" + (f"  ({st.description})" if st.description and st.available else ""))
+    broken = {k: v for k, v in broken_modules().items() if "." in k}
+    for mod, why in broken.items():
+        print(f"  (module {mod} not loaded: {why})")
+    return 0
+
+
+def _write(out: Path, study: Any, title: str, published: Path | None = None, order: Sequence[str] | None = None,
+           intro: str = "") -> Path:
+    from .report import load_published, write_report
+
+    meta = {"title": title, "published": str(published) if published else None, "problems": list(order or []),
+            "intro": intro}
+    (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return write_report(out, study.runs, study.values, title=title, published=load_published(published),
+                        store=study.store, problem_order=order, intro=intro)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .harness import run_study
+    from .registry import get_problem, get_solver
+
+    problem = get_problem(args.problem)
+    times = _times(args.times)
+    if times:
+        problem = problem.with_(output_times=times)
+    for s in args.solver:
+        get_solver(s)
+    resolutions = _resolutions(args.resolution)
+    params = parse_sets(args.sets, args.solver)
+    out = Path(args.out or f"results/{args.problem}")
+    root = _mpi_rank() == 0
+    if root:
+        out.mkdir(parents=True, exist_ok=True)
+    study = run_study([problem], args.solver, resolutions, params, executor=args.executor,
+                      store=out / "results.sqlite" if root else None, scheduler=args.scheduler, workers=args.workers,
+                      timeout=args.timeout, progress=not args.no_progress)
+    if not root:
+        return 0
+    report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
+    _print_summary(study, report)
+    return 0
+
+
+def cmd_run_all(args: argparse.Namespace) -> int:
+    from .store import Store
+    from .studyfile import DEFAULT_STUDY, load_study, run_study_file
+
+    spec = load_study(args.study or DEFAULT_STUDY, quick=args.quick)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with Store(out / "results.sqlite") as store:
+        study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
+                               progress=not args.no_progress, workers=args.workers)
+        title = spec.title + (" (quick)" if args.quick else "")
+        report = _write(out, study, title, spec.published, spec.problems, spec.intro)
+    _print_summary(study, report)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .harness import Study
+    from .store import Store
+
+    out = Path(args.dir)
+    db = out / "results.sqlite"
+    if not db.exists():
+        raise InputError(f"{str(out)!r} holds no results.sqlite; run `heatbench run` or `run-all` into it first")
+    meta = {}
+    if (out / "study.json").exists():
+        meta = json.loads((out / "study.json").read_text())
+    with Store(db) as store:
+        runs = store.runs()
+        wanted = None
+        if (out / "runs.csv").exists():  # the runs of the last study, not everything ever stored
+            import pandas as pd
+
+            wanted = set(pd.read_csv(out / "runs.csv")["run_id"].astype(str))
+            runs = runs[runs["run_id"].isin(wanted)]
+        values = store.values()
+        values = values[values["run_id"].isin(set(runs["run_id"]))]
+        study = Study(runs, values, store)
+        published = Path(meta["published"]) if meta.get("published") else None
+        report = _write(out, study, meta.get("title", "heatbench results"), published,
+                        meta.get("problems") or None, meta.get("intro", ""))
+    print(f"wrote {report}")
+    return 0
+
+
+def _print_summary(study: Any, report: Path) -> None:
+    counts = study.runs["status"].value_counts().to_dict()
+    print(f"{len(study.runs)} runs ({', '.join(f'{v} {k}' for k, v in counts.items())}); wrote {report}")
+
+
+def _mpi_rank() -> int:
+    mpi = sys.modules.get("mpi4py.MPI")
+    if mpi is None:
+        import os
+
+        if not any(k in os.environ for k in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMI_SIZE")):
+            return 0
+        try:
+            from mpi4py import MPI as mpi  # noqa: N811
+        except ImportError:
+            return 0
+    return int(mpi.COMM_WORLD.rank)
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "run-all": cmd_run_all, "report": cmd_report}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``heatbench`` console script."""
+    from .harness import StudyInputError
+    from .registry import UnknownNameError
+    from .solver import ParameterError
+
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (InputError, UnknownNameError, ParameterError, StudyInputError) as exc:
+        print(f"heatbench: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("heatbench: interrupted; finished runs are kept in results.sqlite", file=sys.stderr)
+        return 130
+    except Exception as exc:  # anything else: one line, and a non-zero exit
+        print(f"heatbench: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,618 @@
+"""The harness: runs problems x solvers x resolutions x parameters, with one yardstick.
+
+The harness owns the clock and the norms. For every run it resolves the parameters,
+asks the solver whether it supports the problem, times ``setup`` and ``solve`` (compile
+time apart), checks the values are finite, and measures the errors at the final output
+time on the solver's own points and at the probes, against the exact solution or the
+problem's reference. Every outcome is a row: one run's failure never stops the others.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import inspect
+import itertools
+import json
+import math
+import os
+import platform
+import signal
+import socket
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import metrics
+from .problem import Dirichlet, Neumann, Problem, evaluate_field, line_points
+from .registry import UnknownNameError, get_problem, get_reference, get_solver
+from .solver import ParameterError, Solver
+
+#: Bump when the harness changes what it measures, so stored runs are recomputed.
+HARNESS_VERSION = "1"
+
+RUN_COLUMNS = [
+    "run_id", "problem", "solver", "resolution", "params", "n_points", "status", "message",
+    "setup_s", "solve_s", "jit_s", "total_s", "steps", "max_error", "l2_error", "versions", "host",
+]
+EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version"]
+VALUE_COLUMNS = ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]
+EXTRA_VALUE_COLUMNS = ["kind", "s"]
+STATUSES = ("ok", "skipped", "unavailable", "error", "diverged", "timeout")
+LINE_SAMPLES = 101
+
+
+class StudyInputError(ValueError):
+    """Bad input to a study: unknown name, impossible parameter or resolution."""
+
+
+class RunTimeout(Exception):
+    """Raised inside a run when it exceeds its time limit."""
+
+
+# -- what a run is --------------------------------------------------------------------
+@dataclass(frozen=True)
+class Job:
+    """One run: a problem, a solver, a resolution and the solver's resolved parameters."""
+
+    problem: Problem
+    solver: str
+    resolution: int
+    params: Mapping[str, Any]
+    solver_class: type[Solver] | None = None  # an unregistered solver object passed in
+    timeout: float | None = None
+    line_samples: int = LINE_SAMPLES
+
+    @property
+    def params_json(self) -> str:
+        return json.dumps(dict(self.params), sort_keys=True, default=_json_default)
+
+
+@dataclass
+class RunResult:
+    """Plain data from one run: a ``runs`` row, its ``values`` rows, and its fields."""
+
+    run: dict[str, Any]
+    values: list[dict[str, Any]]
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+# -- fingerprints -------------------------------------------------------------------------
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (tuple, set)):
+        return list(o)
+    return repr(o)
+
+
+def _callable_identity(f: Any) -> str:
+    """Source, closure values and defaults of a callable: what decides what it computes."""
+    parts = []
+    target = getattr(f, "func", f)  # functools.partial
+    try:
+        parts.append(inspect.getsource(target))
+    except (OSError, TypeError):
+        parts.append(f"{getattr(target, '__module__', '')}.{getattr(target, '__qualname__', repr(target))}")
+    for cell in getattr(target, "__closure__", None) or ():
+        try:
+            v = cell.cell_contents
+        except ValueError:
+            continue
+        parts.append(_callable_identity(v) if callable(v) else repr(v))
+    parts.append(repr(getattr(target, "__defaults__", None)))
+    if target is not f:
+        parts.append(repr(getattr(f, "args", ())) + repr(getattr(f, "keywords", {})))
+    return "\n".join(parts)
+
+
+def _value_identity(v: Any) -> str:
+    if callable(v):
+        return _callable_identity(v)
+    if isinstance(v, (Dirichlet, Neumann)):
+        return f"{type(v).__name__}({_value_identity(v.value if isinstance(v, Dirichlet) else v.flux)})"
+    return repr(v)
+
+
+def problem_fingerprint(problem: Problem) -> str:
+    """A hash of everything that decides a problem's solution (callables by their source)."""
+    m = problem.material
+    items = [
+        problem.name, repr(problem.domain), _value_identity(m.conductivity), repr(m.heat_capacity),
+        repr(sorted((s, _value_identity(c)) for s, c in problem.boundary.items())),
+        _value_identity(problem.initial), _value_identity(problem.source), repr(problem.output_times),
+        _value_identity(problem.exact), repr(sorted(problem.probes.items())), repr(sorted(problem.lines.items())),
+        repr(problem.reference), repr(sorted(problem.defaults.items())),
+    ]
+    return hashlib.sha256("\x1f".join(items).encode()).hexdigest()[:16]
+
+
+def code_version(cls: type[Solver]) -> str:
+    """A hash of the solver's source: its module, and its whole package below ``methods``."""
+    h = hashlib.sha256(HARNESS_VERSION.encode())
+    module = sys.modules.get(cls.__module__)
+    files: list[Path] = []
+    path = getattr(module, "__file__", None)
+    if path:
+        p = Path(path)
+        package = cls.__module__.rsplit(".", 1)[0] if "." in cls.__module__ else ""
+        nested = bool(package) and package != "methods"  # a method package: hash all of it
+        files = sorted(p.parent.glob("*.py")) if nested else [p]
+    for f in files:
+        h.update(f.read_bytes())
+    if not files:
+        with contextlib.suppress(OSError, TypeError):
+            h.update(inspect.getsource(cls).encode())
+    return h.hexdigest()[:16]
+
+
+def run_key(job: Job, cls: type[Solver] | None) -> str:
+    """The store key: problem, solver, resolution, parameters, code version."""
+    parts = [problem_fingerprint(job.problem), job.solver, str(job.resolution), job.params_json,
+             code_version(cls) if cls is not None else "missing"]
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
+
+
+_VERSION_PACKAGES = ("numpy", "scipy", "scikit-fem", "fenics-dolfinx", "dolfinx-solver-real", "pandas")
+
+
+def library_versions() -> str:
+    """JSON of the Python and library versions that produced a run."""
+    out = {"python": platform.python_version(), "heatbench": _version("heatbench")}
+    for pkg in _VERSION_PACKAGES:
+        v = _version(pkg)
+        if v:
+            out[pkg] = v
+    return json.dumps(out, sort_keys=True)
+
+
+def _version(pkg: str) -> str | None:
+    try:
+        return metadata.version(pkg)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+# -- the truth a run is measured against ---------------------------------------------------
+_reference_cache: dict[str, Any] = {}
+
+
+def truth_for(problem: Problem) -> tuple[Callable[[np.ndarray, float], np.ndarray] | None, str]:
+    """The field errors are measured against, and a description of it."""
+    if problem.exact is not None:
+        return problem.exact, "exact"
+    if problem.reference:
+        key = f"{problem.reference}:{problem_fingerprint(problem)}"
+        if key not in _reference_cache:
+            _reference_cache[key] = get_reference(problem.reference)(problem)
+        ref = _reference_cache[key]
+        desc = getattr(ref, "description", None) or f"reference {problem.reference}"
+        return ref, str(desc)
+    return None, "none"
+
+
+# -- running one job -----------------------------------------------------------------------
+@contextlib.contextmanager
+def _time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`RunTimeout` after ``seconds`` (SIGALRM; main thread only)."""
+    if not seconds or threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise RunTimeout(f"run exceeded its time limit of {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def _is_root() -> bool:
+    mpi = sys.modules.get("mpi4py.MPI")
+    return mpi is None or mpi.COMM_WORLD.rank == 0
+
+
+def run_job(job: Job) -> RunResult:
+    """Run one job and measure it; never raises for a failure of the solver."""
+    problem = job.problem
+    row: dict[str, Any] = {c: None for c in RUN_COLUMNS + EXTRA_RUN_COLUMNS}
+    row.update(problem=problem.name, solver=job.solver, resolution=int(job.resolution),
+               params=job.params_json, versions=library_versions(), host=socket.gethostname(),
+               dx=problem.domain.spacing(job.resolution), steps=None, n_points=None)
+    values: list[dict[str, Any]] = []
+    fields: dict[str, np.ndarray] = {}
+    cls = job.solver_class
+    if cls is None:
+        try:
+            cls = get_solver(job.solver)
+        except UnknownNameError as exc:
+            row.update(status="unavailable", message=str(exc))
+            return RunResult(row, values)
+    row["code_version"] = code_version(cls)
+    ok, reason = cls.available()
+    if not ok:
+        row.update(status="unavailable", message=reason)
+        return RunResult(row, values)
+    start = time.perf_counter()
+    try:
+        solver = cls()
+        supported, reason = solver.supports(problem)
+        if not supported:
+            row.update(status="skipped", message=reason or "not supported")
+            return RunResult(row, values)
+        with contextlib.suppress(Exception):
+            row["expected_order"] = solver.expected_order(problem, dict(job.params))
+        with _time_limit(job.timeout):
+            t0 = time.perf_counter()
+            solver.setup(problem, job.resolution, **dict(job.params))
+            t1 = time.perf_counter()
+            jit_setup = solver.jit_seconds
+            solution = solver.solve()
+            t2 = time.perf_counter()
+        jit = solver.jit_seconds
+        row.update(setup_s=t1 - t0 - jit_setup, solve_s=t2 - t1 - (jit - jit_setup), jit_s=jit,
+                   total_s=t2 - t0)
+    except RunTimeout as exc:
+        row.update(status="timeout", message=str(exc), total_s=time.perf_counter() - start)
+        return RunResult(row, values)
+    except Exception as exc:  # the run failed; the study goes on
+        row.update(status="error", message=_one_line(exc), total_s=time.perf_counter() - start)
+        return RunResult(row, values)
+    row["n_points"] = int(solution.n_points)
+    row["steps"] = solution.counters.get("steps")
+    row["counters"] = json.dumps(solution.counters, sort_keys=True, default=_json_default)
+    if not np.all(np.isfinite(solution.values)):
+        bad = int(np.argmax(~np.all(np.isfinite(solution.values), axis=1)))
+        row.update(status="diverged", message=f"non-finite values from t = {solution.times[bad]:g} on")
+        return RunResult(row, values)
+    try:
+        truth, truth_desc = truth_for(problem)
+        row["truth"] = truth_desc
+        values, fields, errs = _measure(problem, solution, truth, job.line_samples)
+        row.update(errs)
+        row.update(status="ok", message=None)
+    except Exception as exc:
+        row.update(status="error", message=f"measuring the solution failed: {_one_line(exc)}")
+    return RunResult(row, values, fields)
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = str(exc).strip().splitlines()
+    text = f"{type(exc).__name__}: {msg[0] if msg else ''}".strip()
+    tb = traceback.extract_tb(exc.__traceback__)
+    if tb:
+        last = tb[-1]
+        text += f" (at {Path(last.filename).name}:{last.lineno})"
+    return text
+
+
+def _measure(problem: Problem, solution: Any, truth: Any, samples: int) -> tuple[list[dict], dict, dict]:
+    """Probe and line values at every output time; errors at the final time."""
+    rows: list[dict[str, Any]] = []
+    dim = problem.dim
+    probe_names = list(problem.probes)
+    probe_x = np.array([problem.probes[n] for n in probe_names], dtype=float).T.reshape(dim, -1)
+    line_sets = {name: line_points(pts, samples) for name, pts in problem.lines.items()}
+    fields: dict[str, np.ndarray] = {"points": solution.points, "times": solution.times, "values": solution.values}
+    exact_fields = []
+    for t in solution.times:
+        t = float(t)
+        groups = [("probe", probe_names, probe_x, None)]
+        for lname, (lx, s) in line_sets.items():
+            groups.append(("line", [lname] * lx.shape[1], lx, s))
+        for kind, names, x, s in groups:
+            if x.shape[1] == 0:
+                continue
+            v = solution.evaluate(x, t)
+            ex = evaluate_field(truth, x, t) if truth is not None else np.full(x.shape[1], np.nan)
+            for k in range(x.shape[1]):
+                rows.append({
+                    "t": t, "probe": names[k], "kind": kind, "s": None if s is None else float(s[k]),
+                    "x": float(x[0, k]), "y": float(x[1, k]) if dim > 1 else None,
+                    "z": float(x[2, k]) if dim > 2 else None, "value": float(v[k]),
+                    "exact": float(ex[k]), "abs_error": float(abs(v[k] - ex[k])),
+                })
+        if truth is not None:
+            exact_fields.append(evaluate_field(truth, solution.points, t))
+    errs: dict[str, Any] = {"max_error": None, "l2_error": None}
+    if truth is not None:
+        fields["exact"] = np.array(exact_fields)
+        t_end = float(solution.times[-1])
+        u, ex = solution.values[-1], exact_fields[-1]
+        probe_err = [r["abs_error"] for r in rows if r["kind"] == "probe" and r["t"] == t_end]
+        errs["max_error"] = max(metrics.max_error(u, ex), max(probe_err, default=0.0))
+        errs["l2_error"] = metrics.l2_error(u, ex)
+    return rows, fields, errs
+
+
+# -- the study -------------------------------------------------------------------------------
+@dataclass
+class Study:
+    """The outcome of :func:`run_study`: ``runs`` and ``values`` DataFrames."""
+
+    runs: pd.DataFrame
+    values: pd.DataFrame
+    store: Any = None
+
+    def ok(self) -> pd.DataFrame:
+        """The runs that finished with status ``ok``."""
+        return self.runs[self.runs["status"] == "ok"]
+
+
+def _as_problem(p: str | Problem) -> Problem:
+    if isinstance(p, Problem):
+        return p
+    return get_problem(p)
+
+
+def _as_solver(s: str | type[Solver] | Solver, missing: str) -> tuple[str, type[Solver] | None]:
+    if isinstance(s, Solver):
+        return s.name, type(s)
+    if isinstance(s, type) and issubclass(s, Solver):
+        return s.name, s
+    if not isinstance(s, str):
+        raise StudyInputError(f"a solver is a name or a Solver class, got {s!r}")
+    try:
+        cls = get_solver(s)
+    except UnknownNameError:
+        if missing == "record":
+            return s, None
+        raise
+    return s, None if cls is None else cls
+
+
+def expand_params(params: Mapping[str, Any] | None) -> list[dict[str, Any]]:
+    """The sweep over list values: ``{"a": [1, 2], "b": 3}`` -> ``[{a:1,b:3}, {a:2,b:3}]``."""
+    params = dict(params or {})
+    keys = [k for k, v in params.items() if isinstance(v, (list, tuple))]
+    fixed = {k: v for k, v in params.items() if k not in keys}
+    if not keys:
+        return [fixed]
+    return [{**fixed, **dict(zip(keys, combo))} for combo in itertools.product(*(params[k] for k in keys))]
+
+
+def _solver_params(cls: type[Solver] | None, name: str, params: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    """The parameters meant for solver ``name``: per-solver dicts and ``name.key`` entries."""
+    params = dict(params or {})
+    out: dict[str, Any] = {}
+    if name in params and isinstance(params[name], Mapping):
+        out.update(params[name])
+    for k, v in params.items():
+        if "." in k:
+            sname, key = k.split(".", 1)
+            if sname == name:
+                out[key] = v
+    for k, v in params.get("*", {}).items() if isinstance(params.get("*"), Mapping) else ():
+        if cls is not None and k in cls.parameters:
+            out.setdefault(k, v)
+    return out
+
+
+def make_jobs(
+    problems: Iterable[str | Problem],
+    solvers: Iterable[str | type[Solver] | Solver],
+    resolutions: Iterable[int],
+    params: Mapping[str, Any] | None = None,
+    *,
+    missing: str = "raise",
+    timeout: float | None = None,
+    line_samples: int = LINE_SAMPLES,
+) -> list[Job]:
+    """Expand problems x solvers x resolutions x parameter sweeps into validated jobs.
+
+    ``params`` maps a solver name to its parameters (list values are swept); the key
+    ``"*"`` holds parameters for every solver that has them. Bad input raises before
+    anything runs.
+    """
+    problems = [_as_problem(p) for p in problems]
+    solvers = [_as_solver(s, missing) for s in solvers]
+    resolutions = list(resolutions)
+    for n in resolutions:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
+            raise StudyInputError(f"resolution {n!r} must be an integer of at least 3")
+    if not problems or not solvers or not resolutions:
+        raise StudyInputError("a study needs at least one problem, one solver and one resolution")
+    jobs = []
+    for problem in problems:
+        for name, cls in solvers:
+            registered = cls is not None and _registered(name, cls)
+            sweep = expand_params(_solver_params(cls, name, params))
+            for user in sweep:
+                if cls is None:
+                    resolved = dict(user)
+                else:
+                    merged = {k: v for k, v in problem.defaults.items() if k in cls.parameters}
+                    merged.update(user)
+                    resolved = cls.resolve(merged)
+                for n in resolutions:
+                    jobs.append(Job(problem, name, int(n), resolved, None if registered else cls, timeout, line_samples))
+    return jobs
+
+
+def _registered(name: str, cls: type[Solver]) -> bool:
+    try:
+        return get_solver(name) is cls
+    except UnknownNameError:
+        return False
+
+
+def run_study(
+    problems: Iterable[str | Problem] | str | Problem,
+    solvers: Iterable[str | type[Solver] | Solver] | str | type[Solver],
+    resolutions: Iterable[int] | int,
+    params: Mapping[str, Any] | None = None,
+    executor: str = "serial",
+    store: Any = None,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    timeout: float | None = None,
+    progress: bool = False,
+    missing: str = "raise",
+    line_samples: int = LINE_SAMPLES,
+) -> Study:
+    """Run every problem with every solver at every resolution and parameter set.
+
+    Parameters
+    ----------
+    problems, solvers
+        Names or objects (a name, an object or a list of them).
+    resolutions
+        Points along the shortest edge, each at least 3.
+    params
+        Solver name to parameters; list values are swept. ``"*"`` applies to all.
+    executor
+        ``"serial"``, ``"process"`` (a pool of worker processes) or ``"dask"``
+        (``dask.distributed``: a LocalCluster, or ``scheduler`` if given).
+    store
+        A :class:`comparison.store.Store` or a path to ``results.sqlite``: finished runs
+        are read from it instead of run again, and each new run is written as it ends.
+    timeout
+        Seconds per run; a run over it is recorded as ``timeout``.
+    missing
+        ``"raise"`` for an unknown solver name, or ``"record"`` it as ``unavailable``.
+    """
+    from .store import Store
+
+    if isinstance(problems, (str, Problem)):
+        problems = [problems]
+    if isinstance(solvers, (str, Solver)) or (isinstance(solvers, type) and issubclass(solvers, Solver)):
+        solvers = [solvers]
+    if isinstance(resolutions, (int, np.integer)):
+        resolutions = [int(resolutions)]
+    if executor not in {"serial", "process", "dask"}:
+        raise StudyInputError(f"unknown executor {executor!r}; use serial, process or dask")
+    jobs = make_jobs(problems, solvers, resolutions, params, missing=missing, timeout=timeout,
+                     line_samples=line_samples)
+    root = _is_root()
+    if store is not None and not isinstance(store, Store):
+        store = Store(store) if root else None
+    if not root:
+        store = None
+
+    results: list[RunResult | None] = [None] * len(jobs)
+    keys = [run_key(j, j.solver_class or _safe_get(j.solver)) for j in jobs]
+    todo = []
+    for i, (job, key) in enumerate(zip(jobs, keys)):
+        cached = store.load(key) if store is not None else None
+        if cached is not None:
+            results[i] = cached
+        else:
+            todo.append(i)
+
+    bar = _progress(len(jobs), len(jobs) - len(todo), progress and root)
+
+    def finish(i: int, result: RunResult) -> None:
+        result.run["run_id"] = keys[i]
+        for v in result.values:
+            v["run_id"] = keys[i]
+        results[i] = result
+        if store is not None:
+            store.save(keys[i], result)
+        if bar is not None:
+            j = jobs[i]
+            bar.set_postfix_str(f"{j.problem.name} {j.solver} N={j.resolution}: {result.run['status']}")
+            bar.update(1)
+
+    try:
+        _execute(executor, [jobs[i] for i in todo], todo, finish, workers, scheduler)
+    finally:
+        if bar is not None:
+            bar.close()
+    runs = pd.DataFrame([r.run for r in results if r is not None], columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
+    vals = pd.DataFrame([v for r in results if r is not None for v in r.values],
+                        columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS)
+    return Study(runs, vals, store)
+
+
+def _safe_get(name: str) -> type[Solver] | None:
+    try:
+        return get_solver(name)
+    except UnknownNameError:
+        return None
+
+
+def _progress(total: int, done: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=done, unit="run", dynamic_ncols=True, file=sys.stderr)
+
+
+# -- executors -------------------------------------------------------------------------------
+def _run_pickled(blob: bytes) -> bytes:
+    import cloudpickle
+
+    return cloudpickle.dumps(run_job(cloudpickle.loads(blob)))
+
+
+def _execute(kind: str, jobs: Sequence[Job], index: Sequence[int], finish: Callable[[int, RunResult], None],
+             workers: int | None, scheduler: str | None) -> None:
+    if not jobs:
+        return
+    if kind == "serial":
+        for i, job in zip(index, jobs):
+            finish(i, run_job(job))
+        return
+    import cloudpickle
+
+    blobs = [cloudpickle.dumps(j) for j in jobs]
+    n = workers or min(len(jobs), os.cpu_count() or 1)
+    if kind == "process":
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_pickled, b): i for b, i in zip(blobs, index)}
+            for fut in as_completed(futures):
+                finish(futures[fut], _unpickle_result(fut, jobs[index.index(futures[fut])]))
+        return
+    # dask.distributed
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed as dask_completed
+    except ImportError as exc:  # pragma: no cover - depends on the extra
+        raise StudyInputError("the dask executor needs heatbench[dask] (dask.distributed)") from exc
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {}
+        for b, i in zip(blobs, index):
+            futures[client.submit(_run_pickled, b, pure=False)] = i
+        for fut in dask_completed(list(futures)):
+            finish(futures[fut], _unpickle_result(fut, jobs[index.index(futures[fut])]))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _unpickle_result(fut: Any, job: Job) -> RunResult:
+    import cloudpickle
+
+    try:
+        return cloudpickle.loads(fut.result())
+    except Exception as exc:  # the worker itself died
+        row = {c: None for c in RUN_COLUMNS + EXTRA_RUN_COLUMNS}
+        row.update(problem=job.problem.name, solver=job.solver, resolution=job.resolution,
+                   params=job.params_json, status="error", message=f"worker failed: {_one_line(exc)}")
+        return RunResult(row, [])

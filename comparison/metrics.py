@@ -1,0 +1,68 @@
+"""Error norms and observed convergence orders: the harness's yardstick, pure functions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def max_error(u: npt.ArrayLike, exact: npt.ArrayLike) -> float:
+    """Maximum norm ``max_i |u_i - T(x_i)|``."""
+    d = np.abs(np.asarray(u, dtype=float) - np.asarray(exact, dtype=float))
+    return float(d.max()) if d.size else math.nan
+
+
+def l2_error(u: npt.ArrayLike, exact: npt.ArrayLike) -> float:
+    """Discrete L2 (root-mean-square) error ``sqrt(mean_i (u_i - T(x_i))^2)``.
+
+    On evenly spread points of a unit domain this approximates the continuous L2 norm.
+    """
+    d = np.asarray(u, dtype=float) - np.asarray(exact, dtype=float)
+    return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+
+
+@dataclass(frozen=True)
+class OrderFit:
+    """Observed order of ``e = C h^alpha`` over a set of spacings.
+
+    ``alpha`` and ``C`` come from least squares on ``log e = log C + alpha log h``;
+    ``pairwise`` are the local orders between successive resolutions.
+    """
+
+    alpha: float
+    C: float
+    pairwise: tuple[float, ...]
+    n: int
+
+    def verdict(self, expected: float | None, slack: float = 0.3) -> str:
+        """``"meets"`` when alpha >= expected - slack, ``"below"`` otherwise, ``"n/a"`` without a claim."""
+        if expected is None or not math.isfinite(self.alpha):
+            return "n/a"
+        if self.alpha >= expected - slack:
+            return "meets"
+        return "below"
+
+
+def observed_order(h: npt.ArrayLike, e: npt.ArrayLike) -> OrderFit:
+    """Fit ``e = C h^alpha`` by least squares in log-log, and the pairwise orders.
+
+    Points with a non-positive or non-finite error are left out; with fewer than two
+    left, ``alpha`` is NaN.
+    """
+    h = np.asarray(h, dtype=float)
+    e = np.asarray(e, dtype=float)
+    order = np.argsort(-h)  # coarse to fine
+    h, e = h[order], e[order]
+    keep = np.isfinite(e) & (e > 0) & np.isfinite(h) & (h > 0)
+    h, e = h[keep], e[keep]
+    if h.size < 2:
+        return OrderFit(math.nan, math.nan, (), int(h.size))
+    A = np.stack([np.ones_like(h), np.log(h)], axis=1)
+    (logC, alpha), *_ = np.linalg.lstsq(A, np.log(e), rcond=None)
+    pair = tuple(float(np.log(e[i] / e[i + 1]) / np.log(h[i] / h[i + 1])) for i in range(h.size - 1))
+    return OrderFit(float(alpha), float(np.exp(logC)), pair, int(h.size))

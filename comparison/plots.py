@@ -1,0 +1,140 @@
+"""Figures of a study (matplotlib, off-screen): profiles along lines, error against resolution."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+#: One colour per method, the same in every figure.
+METHOD_COLOURS = {
+    "fo-ssph": "#d62728", "sph": "#ff7f0e", "sph-brookshaw": "#bcbd22", "cspm": "#9467bd",
+    "msph": "#8c564b", "fem-dolfinx": "#1f77b4", "fem-skfem": "#17becf", "efg": "#2ca02c",
+}
+_EXTRA = ["#e377c2", "#7f7f7f", "#393b79", "#637939", "#843c39", "#7b4173"]
+MARKERS = {"fem-dolfinx": "s", "fem-skfem": "D", "efg": "o"}
+LINESTYLES = ("-", "--", "-.", ":")
+
+
+def styles(labels_and_solvers: list[tuple[str, str]]) -> dict[str, dict]:
+    """Matplotlib keywords per label: the method's colour, and a line style per variant of it."""
+    out, seen = {}, {}
+    for label, solver in labels_and_solvers:
+        if label in out:
+            continue
+        k = seen.get(solver, 0)
+        seen[solver] = k + 1
+        out[label] = {"color": colour(solver), "ls": LINESTYLES[k % len(LINESTYLES)],
+                      "marker": MARKERS.get(solver, "o" if k >= len(LINESTYLES) else None)}
+    return out
+
+
+def colour(solver: str) -> str:
+    """The colour of a method (a stable pick from a spare palette for plugins)."""
+    if solver in METHOD_COLOURS:
+        return METHOD_COLOURS[solver]
+    return _EXTRA[sum(map(ord, solver)) % len(_EXTRA)]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 110, "font.size": 9, "axes.grid": True,
+                         "grid.alpha": 0.3, "svg.hashsalt": "heatbench"})
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight", metadata={"Software": None})
+    return path
+
+
+def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, unit: str = "") -> Path:
+    """Temperature along ``line`` at every output time: one panel per time.
+
+    ``curves`` has columns ``label, solver, t, s, value, exact``; one curve per label and time.
+    """
+    plt = _pyplot()
+    times = sorted(curves["t"].unique())
+    ncol = min(len(times), 3)
+    nrow = math.ceil(len(times) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow), squeeze=False, sharex=True)
+    for ax, t in zip(axes.flat, times):
+        at = curves[curves["t"] == t]
+        ex = at.drop_duplicates("s").sort_values("s")
+        if ex["exact"].notna().any():
+            ax.plot(ex["s"], ex["exact"], "k-", lw=2.2, alpha=0.35, label="exact / reference")
+        st = styles(list(zip(curves["label"], curves["solver"])))
+        for label, c in at.groupby("label", sort=False):
+            c = c.sort_values("s")
+            every = max(1, len(c) // 12)
+            ax.plot(c["s"], c["value"], lw=1.2, markevery=every, ms=4, mfc="none", label=label, **st[label])
+        ax.set_title(f"t = {t:g}")
+        ax.set_xlabel(f"arc length along {line}")
+        ax.set_ylabel(f"T {unit}".strip())
+    for ax in list(axes.flat)[len(times):]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), frameon=False,
+               bbox_to_anchor=(0.5, -0.02 - 0.03 * math.ceil(len(labels) / 4)))
+    fig.suptitle(f"{problem}: profiles along {line}")
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str = "max_error") -> Path:
+    """Error against spacing, log-log, one line per method and parameter set, with slopes 1 and 2.
+
+    ``table`` has columns ``label, solver, dx, <error>``.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.2, 3.9))
+    st = styles(list(zip(table["label"], table["solver"])))
+    for label, c in table.groupby("label", sort=False):
+        c = c.sort_values("dx")
+        c = c[c[error] > 0]
+        if c.empty:
+            continue
+        ax.loglog(c["dx"], c[error], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+    if not table.empty and (table[error] > 0).any():
+        good = table[table[error] > 0]
+        h = np.array([good["dx"].min(), good["dx"].max()])
+        e0 = float(good[error].median())
+        for slope, style in ((1, ":"), (2, "--")):
+            ax.loglog(h, e0 * (h / h[-1]) ** slope, "k" + style, lw=0.8, label=f"slope {slope}")
+    ax.set_xlabel("spacing dx")
+    ax.set_ylabel(error.replace("_", " ") + " at the final time")
+    ax.set_title(f"{problem}: convergence")
+    ax.legend(fontsize=7, loc="best", frameon=False)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def work_precision_figure(problem: str, table: pd.DataFrame, path: Path, error: str = "max_error") -> Path:
+    """Error against CPU time (set-up + solve), log-log, one line per method and parameter set."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.2, 3.9))
+    st = styles(list(zip(table["label"], table["solver"])))
+    for label, c in table.groupby("label", sort=False):
+        c = c[(c[error] > 0) & (c["total_s"] > 0)].sort_values("total_s")
+        if c.empty:
+            continue
+        ax.loglog(c["total_s"], c[error], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+    ax.set_xlabel("CPU time: set-up + solve (s)")
+    ax.set_ylabel(error.replace("_", " "))
+    ax.set_title(f"{problem}: work-precision")
+    ax.legend(fontsize=7, loc="best", frameon=False)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out

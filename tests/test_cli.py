@@ -1,0 +1,71 @@
+"""The command line: outputs, and one clear line for every kind of bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from comparison.cli import main
+
+HEATBENCH = [sys.executable, "-m", "comparison.cli"]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*HEATBENCH, *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["run", "slab1d", "--solver", "fem-skfem"], "did you mean 'slab-1d'"),
+        (["run", "slab-1d", "--solver", "fem-skfm"], "did you mean 'fem-skfem'"),
+        (["run", "slab-1d", "--solver", "fem-skfem", "-n", "2"], "--resolution '2' must be an integer of at least 3"),
+        (["run", "slab-1d", "--solver", "fem-skfem", "--set", "dt=abc"], "dt='abc' is not a number"),
+        (["run", "slab-1d", "--solver", "fem-skfem", "--set", "dtt=1"], "no solver of this run has a parameter 'dtt'"),
+        (["run", "slab-1d", "--solver", "fem-skfem", "--times", "0.1,0.05"], "must be positive and increasing"),
+        (["report", "/nonexistent/folder"], "holds no results.sqlite"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, needle, capsys, tmp_path):
+    code = main([*args, "--out", str(tmp_path)] if args[0] == "run" else args)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert needle in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_every_command_has_help():
+    for cmd in ([], ["list"], ["run"], ["run-all"], ["report"]):
+        r = run_cli(*cmd, "--help")
+        assert r.returncode == 0 and "usage: heatbench" in r.stdout
+
+
+def test_run_writes_the_report(tmp_path):
+    out = tmp_path / "decay"
+    r = run_cli("run", "decay-2d", "--solver", "fem-skfem", "-n", "11", "-n", "21", "--set", "theta=0.5",
+                "--set", "dt=1e-3", "--times", "0.05,0.1", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    for f in ("runs.csv", "values.csv", "report.md", "results.sqlite", "decay-2d_convergence.png"):
+        assert (out / f).exists(), f
+    runs = pd.read_csv(out / "runs.csv")
+    assert list(runs["status"]) == ["ok", "ok"]
+    # Q1 with Crank-Nicolson on a smooth field: the error falls by about 4 per halving (order 2 within 0.5)
+    e = runs.sort_values("resolution")["max_error"].to_numpy()
+    assert 2 ** 1.5 < e[0] / e[1] < 2 ** 2.5
+    text = (out / "report.md").read_text()
+    assert "### Temperature at probe `center`" in text and "t = 0.1" in text
+    # `report` rewrites the same tables from the store
+    (out / "report.md").unlink()
+    r2 = run_cli("report", str(out))
+    assert r2.returncode == 0, r2.stderr
+    assert (out / "report.md").read_text() == text
+
+
+def test_list_shows_availability():
+    r = run_cli("list")
+    assert r.returncode == 0
+    assert "slab-1d" in r.stdout and "plate" in r.stdout
+    assert "fem-skfem" in r.stdout and "available" in r.stdout

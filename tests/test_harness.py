@@ -1,0 +1,166 @@
+"""The harness: statuses, errors, timing split, store resume, executors."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from comparison import Solution, Solver, run_study
+from comparison.harness import StudyInputError, make_jobs
+from comparison.store import Store
+from heatbench_toyplugin import ToyFD, toy_decay
+
+
+class Raises(ToyFD):
+    name = "raises"
+
+    def solve(self):
+        raise RuntimeError("boom at step 3")
+
+
+class ReturnsNaN(ToyFD):
+    name = "returns-nan"
+
+    def solve(self):
+        s = super().solve()
+        v = s.values.copy()
+        v[1:, 3] = np.nan
+        return Solution(s.points, s.times, v, s.counters)
+
+
+class Sleeps(ToyFD):
+    name = "sleeps"
+
+    def solve(self):
+        time.sleep(30)
+        return super().solve()
+
+
+class Compiles(ToyFD):
+    name = "compiles"
+
+    def setup(self, problem, resolution, **params):
+        with self.jit():
+            time.sleep(0.2)
+        super().setup(problem, resolution, **params)
+
+
+class Missing(ToyFD):
+    name = "missing-backend"
+    requires = ("no_such_backend_module",)
+
+
+def test_statuses_one_failure_never_stops_the_others():
+    problem = toy_decay()
+    study = run_study([problem], [ToyFD, Raises, ReturnsNaN, Sleeps, Missing], [11], timeout=1.0)
+    status = dict(zip(study.runs["solver"], study.runs["status"]))
+    assert status == {"toy-fd": "ok", "raises": "error", "returns-nan": "diverged", "sleeps": "timeout",
+                      "missing-backend": "unavailable"}
+    msg = dict(zip(study.runs["solver"], study.runs["message"]))
+    assert "boom at step 3" in msg["raises"]
+    assert "t = 0.1" in msg["returns-nan"]  # the first output time with a NaN
+    assert "no_such_backend_module" in msg["missing-backend"]
+
+
+def test_skipped_when_not_supported():
+    from comparison import get_problem
+
+    study = run_study(["plate"], [ToyFD], [5])
+    assert study.runs["status"].tolist() == ["skipped"]
+    assert "1D only" in study.runs["message"].iloc[0]
+
+
+def test_errors_are_measured_against_the_exact_solution():
+    study = run_study([toy_decay()], [ToyFD], [11, 21, 41])
+    ok = study.runs
+    assert (ok["status"] == "ok").all()
+    # central differences with dt ~ dx^2: second order; a fit over 3 halvings within 0.15 of 2
+    e = ok["max_error"].to_numpy()
+    order = np.polyfit(np.log(ok["dx"].to_numpy(float)), np.log(e), 1)[0]
+    assert abs(order - 2.0) < 0.15
+    v = study.values
+    mid = v[(v["probe"] == "mid") & (v["t"] == 0.1) & (v["run_id"] == ok["run_id"].iloc[-1])]
+    exact = np.exp(-np.pi**2 * 0.1)
+    assert mid["exact"].iloc[0] == pytest.approx(exact, rel=1e-14)  # the harness evaluates the exact field itself
+    assert mid["abs_error"].iloc[0] == pytest.approx(abs(mid["value"].iloc[0] - exact), abs=1e-15)
+    # the line is sampled at 101 points at both output times
+    assert len(v[(v["kind"] == "line") & (v["run_id"] == ok["run_id"].iloc[0])]) == 2 * 101
+
+
+def test_jit_time_is_reported_apart_from_setup():
+    study = run_study([toy_decay()], [Compiles], [11])
+    r = study.runs.iloc[0]
+    assert r["jit_s"] >= 0.2  # the sleep inside `with self.jit()`
+    assert r["setup_s"] < 0.15  # and it was taken out of the set-up time
+
+
+def test_columns_follow_the_design():
+    study = run_study([toy_decay()], [ToyFD], [11])
+    for c in ["run_id", "problem", "solver", "resolution", "params", "n_points", "status", "message", "setup_s",
+              "solve_s", "jit_s", "total_s", "steps", "max_error", "l2_error", "versions", "host"]:
+        assert c in study.runs.columns
+    for c in ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]:
+        assert c in study.values.columns
+    assert json.loads(study.runs["params"].iloc[0]) == {"cfl": 0.4}
+    assert study.runs["steps"].iloc[0] > 0
+
+
+def test_parameter_sweep_and_bad_input():
+    jobs = make_jobs([toy_decay()], [ToyFD], [11, 21], {"toy-fd": {"cfl": [0.2, 0.4]}})
+    assert sorted((j.params["cfl"], j.resolution) for j in jobs) == [(0.2, 11), (0.2, 21), (0.4, 11), (0.4, 21)]
+    with pytest.raises(StudyInputError, match="resolution 2"):
+        make_jobs([toy_decay()], [ToyFD], [2])
+    with pytest.raises(ValueError, match="unknown parameter 'cfll'"):
+        make_jobs([toy_decay()], [ToyFD], [11], {"toy-fd": {"cfll": 1}})
+    with pytest.raises(ValueError, match="cfl='abc' is not a number"):
+        make_jobs([toy_decay()], [ToyFD], [11], {"toy-fd": {"cfl": "abc"}})
+
+
+def test_store_reuses_finished_runs_and_resumes(tmp_path):
+    db = tmp_path / "results.sqlite"
+    first = run_study([toy_decay()], [ToyFD, Raises], [11, 21], store=db)
+    with Store(db) as s:
+        assert len(s) == 4
+        assert s.fields(first.runs["run_id"].iloc[0])["values"].shape == (2, 11)
+    # a second study with one more resolution: the two finished toy-fd runs come from the store
+    calls = []
+    orig = ToyFD.solve
+
+    def counting(self):
+        calls.append(self.x.size)
+        return orig(self)
+
+    ToyFD.solve = counting
+    try:
+        again = run_study([toy_decay()], [ToyFD, Raises], [11, 21, 41], store=db)
+    finally:
+        ToyFD.solve = orig
+    assert calls == [41]  # only the new run was solved; the error runs are retried but are not ToyFD
+    assert set(again.runs["status"]) == {"ok", "error"}
+    a = first.runs.set_index("run_id")["max_error"]
+    b = again.runs.set_index("run_id")["max_error"]
+    assert (a.dropna() == b.loc[a.dropna().index]).all()  # reused rows are identical
+
+
+def test_changed_parameters_are_new_runs(tmp_path):
+    db = tmp_path / "results.sqlite"
+    a = run_study([toy_decay()], [ToyFD], [11], store=db)
+    b = run_study([toy_decay()], [ToyFD], [11], {"toy-fd": {"cfl": 0.2}}, store=db)
+    assert a.runs["run_id"].iloc[0] != b.runs["run_id"].iloc[0]
+    c = run_study([toy_decay().with_(output_times=(0.05,))], [ToyFD], [11], store=db)
+    assert c.runs["run_id"].iloc[0] != a.runs["run_id"].iloc[0]  # other output times, other problem
+
+
+@pytest.mark.parametrize("executor", ["process", "dask"])
+def test_executors_give_identical_values(executor):
+    serial = run_study(["slab-1d"], ["fem-skfem"], [11, 21], {"fem-skfem": {"dt": 1e-3}})
+    other = run_study(["slab-1d"], ["fem-skfem"], [11, 21], {"fem-skfem": {"dt": 1e-3}}, executor=executor, workers=2)
+    key = ["run_id", "t", "probe", "kind", "s"]
+    a = serial.values.sort_values(key, na_position="first").reset_index(drop=True)
+    b = other.values.sort_values(key, na_position="first").reset_index(drop=True)
+    assert (other.runs["status"] == "ok").all()
+    np.testing.assert_array_equal(a["value"].to_numpy(), b["value"].to_numpy())  # same code, same numbers
+    assert sorted(serial.runs["run_id"]) == sorted(other.runs["run_id"])
