@@ -251,6 +251,7 @@ def run_job(job: Job) -> RunResult:
     start = time.perf_counter()
     try:
         solver = cls()
+        solver.params = dict(job.params)  # so that `supports` can see e.g. the cell type
         supported, reason = solver.supports(problem)
         if not supported:
             row.update(status="skipped", message=reason or "not supported")

@@ -50,7 +50,8 @@ class Solver(ABC):
 
     def __init__(self) -> None:
         self.jit_seconds = 0.0
-        self.params: dict[str, Any] = {}
+        #: The resolved parameters of the coming run (set by the harness before `supports`).
+        self.params: dict[str, Any] = dict(self.parameters)
 
     # -- availability and parameters -------------------------------------------------
     @classmethod

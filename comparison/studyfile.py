@@ -24,7 +24,8 @@ from typing import Any
 
 import pandas as pd
 
-from .harness import Study, StudyInputError, run_study
+from .harness import EXTRA_RUN_COLUMNS, RUN_COLUMNS, Study, StudyInputError, run_study
+from .solver import ParameterError
 
 DEFAULT_STUDY = Path(__file__).resolve().parent.parent / "cases" / "studies" / "jiang2011.toml"
 
@@ -108,12 +109,25 @@ def run_study_file(spec: StudySpec, store: Any, executor: str = "serial", schedu
 
             print(f"[{g.name}] {g.problem}: {', '.join(g.solvers)} at N = {', '.join(map(str, g.resolutions))}",
                   file=sys.stderr)
-        s = run_study([problem], list(g.solvers), list(g.resolutions), g.params, executor=executor, store=store,
-                      scheduler=scheduler, timeout=g.timeout, progress=progress, missing="record", workers=workers)
-        runs.append(s.runs)
-        values.append(s.values)
-    r = pd.concat(runs, ignore_index=True) if runs else pd.DataFrame()
-    v = pd.concat(values, ignore_index=True) if values else pd.DataFrame()
+        for solver in g.solvers:  # one solver at a time, so a bad parameter spoils only its own rows
+            try:
+                s = run_study([problem], [solver], list(g.resolutions), g.params, executor=executor, store=store,
+                              scheduler=scheduler, timeout=g.timeout, progress=progress, missing="record",
+                              workers=workers)
+            except (ParameterError, StudyInputError) as exc:
+                runs.append(_failed_rows(problem.name, solver, g.resolutions, f"bad study input: {exc}"))
+                continue
+            runs.append(s.runs)
+            values.append(s.values)
+    r = pd.concat([x for x in runs if not x.empty], ignore_index=True) if runs else pd.DataFrame(
+        columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
+    v = pd.concat([x for x in values if not x.empty], ignore_index=True) if values else pd.DataFrame()
     r = r.drop_duplicates("run_id")
     v = v.drop_duplicates()
     return Study(r, v, store)
+
+
+def _failed_rows(problem: str, solver: str, resolutions: tuple[int, ...], message: str) -> pd.DataFrame:
+    rows = [{"run_id": f"invalid-{problem}-{solver}-{n}", "problem": problem, "solver": solver, "resolution": n,
+             "params": "{}", "status": "error", "message": message} for n in resolutions]
+    return pd.DataFrame(rows, columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
