@@ -1,0 +1,66 @@
+"""The contract every registered solver keeps, run against each of them on tiny problems."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from comparison import ParameterError, Solution, get_problem, get_solver, list_solvers, solver_status
+from comparison.registry import broken_modules
+
+SOLVERS = list_solvers()
+TINY = {
+    "slab-1d": (11, (0.01, 0.02)),
+    "mixed-2d-neumann": (6, (0.005, 0.01)),
+}
+
+
+def test_every_builtin_module_loads():
+    assert broken_modules() == {}  # a built-in that fails to import would silently drop its solvers
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+def test_class_attributes(name):
+    cls = get_solver(name)
+    assert cls.name == name
+    assert isinstance(cls.parameters, dict)
+    assert cls.resolve({}) == cls.parameters  # defaults resolve to themselves
+    with pytest.raises(ParameterError, match="no_such_parameter"):
+        cls.resolve({"no_such_parameter": 1})
+    st = solver_status(name)
+    assert st.available or st.reason  # unavailable always says why
+
+
+@pytest.mark.parametrize("problem_name", list(TINY))
+@pytest.mark.parametrize("name", SOLVERS)
+def test_tiny_run(name, problem_name):
+    cls = get_solver(name)
+    if not cls.available()[0]:
+        pytest.skip(f"{name} is unavailable here: {cls.available()[1]}")
+    n, times = TINY[problem_name]
+    problem = get_problem(problem_name).with_(output_times=times)
+    solver = cls()
+    ok, reason = solver.supports(problem)
+    assert isinstance(ok, bool)
+    if not ok:
+        assert isinstance(reason, str) and reason  # a skip is a reason, not an exception
+        return
+    params = cls.resolve({k: v for k, v in problem.defaults.items() if k in cls.parameters})
+    solver.setup(problem, n, **params)
+    sol = solver.solve()
+    assert isinstance(sol, Solution)
+    dim = problem.dim
+    assert sol.points.shape[0] == dim and sol.points.shape[1] >= n ** dim
+    np.testing.assert_allclose(sol.times, times, rtol=0, atol=1e-12)  # output exactly at the output times
+    assert sol.values.shape == (len(times), sol.points.shape[1])
+    assert np.isfinite(sol.values).all()
+    probes = np.array(list(problem.probes.values())).T
+    v = sol.evaluate(probes, times[-1])
+    assert v.shape == (probes.shape[1],) and np.isfinite(v).all()
+    # Dirichlet data are met: at the Dirichlet points of the solver's own set, to 1e-6 (penalty EFG is the loosest)
+    mask, g = problem.dirichlet(sol.points, times[-1])
+    assert mask.any()
+    np.testing.assert_allclose(sol.at(times[-1])[mask], g[mask], atol=1e-6)
+    # and the field is a sensible approximation: the error at the final time is below a fifth of the data's range
+    exact = problem.exact_values(sol.points, times[-1])
+    assert np.max(np.abs(sol.at(times[-1]) - exact)) < 0.2 * 2.0  # the data span [-1, 1]
