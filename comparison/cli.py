@@ -174,14 +174,19 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def _write(out: Path, study: Any, title: str, published: Path | None = None, order: Sequence[str] | None = None,
-           intro: str = "") -> Path:
+           intro: str = "", spec: Any = None) -> Path:
+    """The generic report (``report.md``, or ``all-runs.md`` under a study's own report), then the study's."""
     from .report import load_published, write_report
+    from .studyfile import study_report
 
-    meta = {"title": title, "published": str(published) if published else None, "problems": list(order or []),
-            "intro": intro}
+    meta = {"title": title, "published": _portable(published), "problems": list(order or []),
+            "intro": intro, "study": _portable(spec.path if spec is not None else None)}
     (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
-    return write_report(out, study.runs, study.values, title=title, published=load_published(published),
-                        store=study.store, problem_order=order, intro=intro)
+    own = spec is not None and spec.report
+    report = write_report(out, study.runs, study.values, title=title, published=load_published(published),
+                          store=study.store, problem_order=order, intro=intro,
+                          filename="all-runs.md" if own else "report.md")
+    return (study_report(spec, out, study) if own else None) or report
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -221,7 +226,7 @@ def cmd_run_all(args: argparse.Namespace) -> int:
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
                                progress=not args.no_progress, workers=args.workers)
         title = spec.title + (" (quick)" if args.quick else "")
-        report = _write(out, study, title, spec.published, spec.problems, spec.intro)
+        report = _write(out, study, title, spec.published, spec.problems, spec.intro, spec)
     _print_summary(study, report)
     return 0
 
@@ -248,11 +253,37 @@ def cmd_report(args: argparse.Namespace) -> int:
         values = store.values()
         values = values[values["run_id"].isin(set(runs["run_id"]))]
         study = Study(runs, values, store)
-        published = Path(meta["published"]) if meta.get("published") else None
+        published = _located(meta.get("published"))
+        spec = None
+        if _located(meta.get("study")) is not None:
+            from .studyfile import load_study
+
+            spec = load_study(_located(meta["study"]))
         report = _write(out, study, meta.get("title", "heatbench results"), published,
-                        meta.get("problems") or None, meta.get("intro", ""))
+                        meta.get("problems") or None, meta.get("intro", ""), spec)
     print(f"wrote {report}")
     return 0
+
+
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _portable(path: Path | None) -> str | None:
+    """A path as stored in study.json: relative to the heatbench source tree when inside it."""
+    if path is None:
+        return None
+    p = Path(path).resolve()
+    try:
+        return f"<heatbench>/{p.relative_to(_ROOT)}"
+    except ValueError:
+        return str(p)
+
+
+def _located(stored: str | None) -> Path | None:
+    if not stored:
+        return None
+    p = _ROOT / stored.removeprefix("<heatbench>/") if stored.startswith("<heatbench>/") else Path(stored)
+    return p if p.exists() else None
 
 
 def _print_summary(study: Any, report: Path) -> None:

@@ -123,6 +123,7 @@ def write_report(
     problem_order: Sequence[str] | None = None,
     intro: str = "",
     figures: bool = True,
+    filename: str = "report.md",
 ) -> Path:
     """Write ``runs.csv``, ``values.csv``, ``convergence.csv``, ``report.md`` and figures into ``out``."""
     out = Path(out)
@@ -152,8 +153,8 @@ def write_report(
                                   conv[conv["problem"] == problem] if not conv.empty else conv,
                                   published, figures)
     lines += _machine_section(runs)
-    (out / "report.md").write_text("\n".join(lines).rstrip() + "\n")
-    return out / "report.md"
+    (out / filename).write_text("\n".join(lines).rstrip() + "\n")
+    return out / filename
 
 
 def _summary(runs: pd.DataFrame, conv: pd.DataFrame) -> list[str]:

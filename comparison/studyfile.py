@@ -52,6 +52,9 @@ class StudySpec:
     groups: tuple[Group, ...]
     published: Path | None
     intro: str = ""
+    #: ``"module:function"`` called as ``function(out, study, spec)`` after the generic report,
+    #: for a study's own tables and figures (the paper's Table 1, say).
+    report: str | None = None
 
     @property
     def problems(self) -> list[str]:
@@ -91,7 +94,8 @@ def load_study(path: str | Path = DEFAULT_STUDY, quick: bool = False) -> StudySp
         ))
     published = data.get("published")
     return StudySpec(path, str(data.get("title", path.stem)), tuple(groups),
-                     (path.parent / published) if published else None, str(data.get("intro", "")))
+                     (path.parent / published) if published else None, str(data.get("intro", "")),
+                     data.get("report"))
 
 
 def run_study_file(spec: StudySpec, store: Any, executor: str = "serial", scheduler: str | None = None,
@@ -131,3 +135,13 @@ def _failed_rows(problem: str, solver: str, resolutions: tuple[int, ...], messag
     rows = [{"run_id": f"invalid-{problem}-{solver}-{n}", "problem": problem, "solver": solver, "resolution": n,
              "params": "{}", "status": "error", "message": message} for n in resolutions]
     return pd.DataFrame(rows, columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
+
+
+def study_report(spec: StudySpec, out: Path, study: Study) -> Path | None:
+    """Call the study's own report writer, if it names one."""
+    if not spec.report:
+        return None
+    import importlib
+
+    module, _, func = spec.report.partition(":")
+    return importlib.import_module(module).__dict__[func or "write"](out, study, spec)
