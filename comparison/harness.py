@@ -222,9 +222,16 @@ def _time_limit(seconds: float | None) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
-def _is_root() -> bool:
+def _mpi_world() -> tuple[int, int]:
+    """``(rank, size)`` of MPI_COMM_WORLD if mpi4py is loaded, else ``(0, 1)``."""
     mpi = sys.modules.get("mpi4py.MPI")
-    return mpi is None or mpi.COMM_WORLD.rank == 0
+    if mpi is None:
+        return 0, 1
+    return int(mpi.COMM_WORLD.rank), int(mpi.COMM_WORLD.size)
+
+
+def _is_root() -> bool:
+    return _mpi_world()[0] == 0
 
 
 def run_job(job: Job) -> RunResult:
@@ -509,8 +516,10 @@ def run_study(
     results: list[RunResult | None] = [None] * len(jobs)
     keys = [run_key(j, j.solver_class or _safe_get(j.solver)) for j in jobs]
     todo = []
+    # under MPI every rank must run the same jobs (collective solves), so rank 0 only writes
+    reuse = store is not None and _mpi_world()[1] == 1
     for i, (job, key) in enumerate(zip(jobs, keys)):
-        cached = store.load(key) if store is not None else None
+        cached = store.load(key) if reuse else None
         if cached is not None:
             results[i] = cached
         else:
