@@ -14,7 +14,6 @@ import hashlib
 import inspect
 import itertools
 import json
-import math
 import os
 import platform
 import signal
@@ -35,7 +34,7 @@ import pandas as pd
 from . import metrics
 from .problem import Dirichlet, Neumann, Problem, evaluate_field, line_points
 from .registry import UnknownNameError, get_problem, get_reference, get_solver
-from .solver import ParameterError, Solver
+from .solver import Solver
 
 #: Bump when the harness changes what it measures, so stored runs are recomputed.
 HARNESS_VERSION = "1"
@@ -518,7 +517,7 @@ def run_study(
     todo = []
     # under MPI every rank must run the same jobs (collective solves), so rank 0 only writes
     reuse = store is not None and _mpi_world()[1] == 1
-    for i, (job, key) in enumerate(zip(jobs, keys)):
+    for i, key in enumerate(keys):
         cached = store.load(key) if reuse else None
         if cached is not None:
             results[i] = cached
@@ -595,7 +594,8 @@ def _execute(kind: str, jobs: Sequence[Job], index: Sequence[int], finish: Calla
         return
     # dask.distributed
     try:
-        from dask.distributed import Client, LocalCluster, as_completed as dask_completed
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_completed
     except ImportError as exc:  # pragma: no cover - depends on the extra
         raise StudyInputError("the dask executor needs heatbench[dask] (dask.distributed)") from exc
     cluster = None

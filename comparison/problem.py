@@ -20,7 +20,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +28,7 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 #: A field ``f(x, t) -> values``; ``x`` has shape ``(dim, n)``, the result ``(n,)``.
 FieldFunction = Callable[[FloatArray, float], npt.ArrayLike]
-Field = Union[float, FieldFunction]
+Field = float | FieldFunction
 
 #: Side names per axis: (lower, upper).
 SIDE_NAMES: tuple[tuple[str, str], ...] = (("left", "right"), ("bottom", "top"), ("back", "front"))
@@ -215,7 +215,7 @@ class Neumann:
         return evaluate_field(self.flux, x, t)
 
 
-Condition = Union[Dirichlet, Neumann]
+Condition = Dirichlet | Neumann
 
 
 def _frozen_mapping(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -375,7 +375,9 @@ class Problem:
                     mask |= on
         return mask, values
 
-    def neumann(self, x: npt.ArrayLike, t: float, tol: float | None = None) -> dict[str, tuple[npt.NDArray[np.bool_], FloatArray]]:
+    def neumann(
+        self, x: npt.ArrayLike, t: float, tol: float | None = None
+    ) -> dict[str, tuple[npt.NDArray[np.bool_], FloatArray]]:
         """Per Neumann side: mask of the points of ``x`` on it (not on a Dirichlet side) and the flux."""
         x = np.asarray(x, dtype=float).reshape(self.dim, -1)
         dmask, _ = self.dirichlet(x, t, tol)
@@ -394,7 +396,7 @@ class Problem:
             return None
         return evaluate_field(self.exact, x, t)
 
-    def with_(self, **changes: Any) -> "Problem":
+    def with_(self, **changes: Any) -> Problem:
         """A copy with ``changes`` applied, e.g. ``problem.with_(output_times=(0.1,))``."""
         return dataclasses.replace(self, **changes)
 

@@ -177,7 +177,7 @@ def solver_status(name: str) -> SolverStatus:
     """Availability of a solver: importable back end, or the reason it is not."""
     _load()
     if name not in _solvers:
-        reason = _broken.get(name) or f"not registered"
+        reason = _broken.get(name) or "not registered"
         return SolverStatus(name, False, reason)
     cls = _solvers[name]
     ok, reason = cls.available()

@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 import pytest
+from heatbench_toyplugin import ToyFD, toy_decay
 
-from comparison import Solution, Solver, run_study
+from comparison import Solution, run_study
 from comparison.harness import StudyInputError, make_jobs
 from comparison.store import Store
-from heatbench_toyplugin import ToyFD, toy_decay
 
 
 class Raises(ToyFD):
@@ -66,7 +66,6 @@ def test_statuses_one_failure_never_stops_the_others():
 
 
 def test_skipped_when_not_supported():
-    from comparison import get_problem
 
     study = run_study(["plate"], [ToyFD], [5])
     assert study.runs["status"].tolist() == ["skipped"]
