@@ -163,3 +163,70 @@ def test_executors_give_identical_values(executor):
     assert (other.runs["status"] == "ok").all()
     np.testing.assert_array_equal(a["value"].to_numpy(), b["value"].to_numpy())  # same code, same numbers
     assert sorted(serial.runs["run_id"]) == sorted(other.runs["run_id"])
+
+
+KILLED_STUDY = """
+import sys, time
+sys.path.insert(0, {plugin!r})
+from heatbench_toyplugin import ToyFD, toy_decay
+from comparison import run_study
+
+solve = ToyFD.solve
+def slow_at_41(self):
+    if self.x.size == 41:
+        time.sleep(120)
+    return solve(self)
+ToyFD.solve = slow_at_41  # the same class (and code version) as the resumed study's
+
+run_study([toy_decay()], [ToyFD], [11, 21, 41, 81], store={db!r})
+"""
+
+
+def test_killed_study_resumes_without_losing_finished_runs(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    db = tmp_path / "results.sqlite"
+    script = KILLED_STUDY.format(plugin=str(Path(__file__).parent / "plugin"), db=str(db))
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            if db.exists():
+                with Store(db) as s:
+                    if len(s) >= 2:
+                        break
+            time.sleep(0.2)
+        os.kill(proc.pid, signal.SIGKILL)  # killed in the middle of the third run
+    finally:
+        proc.wait()
+    with Store(db) as s:
+        assert len(s) == 2 and set(s.runs()["resolution"]) == {11, 21}
+    solved = []
+    orig = ToyFD.solve
+
+    def counting(self):
+        solved.append(self.x.size)
+        return orig(self)
+
+    ToyFD.solve = counting
+    try:
+        study = run_study([toy_decay()], [ToyFD], [11, 21, 41, 81], store=db)
+    finally:
+        ToyFD.solve = orig
+    assert solved == [41, 81]  # the two finished runs came from the store
+    assert list(study.runs["status"]) == ["ok"] * 4
+
+
+def test_dask_scheduler_address():
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        study = run_study(["slab-1d"], ["fem-skfem"], [11], {"fem-skfem": {"dt": 1e-3}}, executor="dask",
+                          scheduler=cluster.scheduler_address)
+    serial = run_study(["slab-1d"], ["fem-skfem"], [11], {"fem-skfem": {"dt": 1e-3}})
+    assert study.runs["status"].tolist() == ["ok"]
+    assert study.runs["max_error"].iloc[0] == serial.runs["max_error"].iloc[0]  # same run, same number
