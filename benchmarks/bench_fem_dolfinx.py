@@ -1,0 +1,113 @@
+"""Benchmark fem-dolfinx on the plate: per-step cost against the bare PETSc solve.
+
+The plate (case c) at 81 x 81 nodes, P1 quadrilaterals, backward Euler with dt = 1e-4 to
+t = 0.5 (5 000 steps). Prints
+
+* the whole run after JIT (setup without compile time + solve), beside the paper's 999 s for
+  FEM at 81 x 81 (Jiang et al. 2011, Table 3; its end time and machine are unknown, spec 4.3),
+* the cost of one time step (solve time / steps),
+* the cost of one step (``FemDolfinx.linear_step``, what ``solve`` does per step) against one
+  bare ``KSP.solve`` of the same factorised system, measured in alternating chunks of the
+  same process so that both see the same machine load, and their ratio (the issue asks for
+  at most 2).
+
+The whole-run timing is the best of ``--repeat`` runs (the machine is shared). Prints only.
+
+    .venv/bin/python benchmarks/bench_fem_dolfinx.py [--resolution 81] [--dt 1e-4] [--t-end 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import dolfinx_solver  # noqa: E402,F401
+from dolfinx.fem.petsc import create_vector  # noqa: E402
+
+from comparison import get_problem  # noqa: E402
+from methods.fem_dolfinx import FemDolfinx  # noqa: E402
+
+PAPER_FEM_81 = 999.211  # s, Table 3 of the paper, FEM at 81 x 81
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--resolution", type=int, default=81)
+    parser.add_argument("--dt", type=float, default=1e-4)
+    parser.add_argument("--t-end", type=float, default=0.5)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--chunks", type=int, default=20)
+    parser.add_argument("--lu-package", default="auto")
+    args = parser.parse_args()
+
+    plate = get_problem("plate")
+    problem = plate.with_(output_times=tuple(t for t in plate.output_times if t < args.t_end) + (args.t_end,))
+    params = dict(dt=args.dt, theta=1.0, degree=1, cell="quadrilateral", lu_package=args.lu_package)
+
+    # JIT once (FFCx compiles the forms, cached on disk afterwards)
+    warm = FemDolfinx()
+    start = time.perf_counter()
+    warm.setup(problem.with_(output_times=(args.dt,)), args.resolution, **params)
+    warm.solve()
+    print(f"first setup + one step: {time.perf_counter() - start:.2f} s, of which JIT {warm.jit_seconds:.2f} s")
+
+    best_run = best_setup = best_solve = float("inf")
+    for _ in range(args.repeat):
+        solver = FemDolfinx()
+        t0 = time.perf_counter()
+        solver.setup(problem, args.resolution, **params)
+        t1 = time.perf_counter()
+        solution = solver.solve()
+        t2 = time.perf_counter()
+        setup_s = t1 - t0 - solver.jit_seconds
+        best_setup, best_solve = min(best_setup, setup_s), min(best_solve, t2 - t1)
+        best_run = min(best_run, setup_s + (t2 - t1))
+    steps = solution.counters["steps"]
+
+    # per step against the bare solve, alternating in chunks so that both see the same load
+    system = solver.system(args.dt, 1.0)
+    rhs, x = solver.u.x.petsc_vec.copy(), solver.u.x.petsc_vec.copy()
+    system.B.mult(solver.u.x.petsc_vec, rhs)
+    work = create_vector(solver.V)
+    chunk, step_t, bare_t, mult_t = 250, [], [], []
+    t = args.t_end
+    for _ in range(args.chunks):
+        t0 = time.perf_counter()
+        for _ in range(chunk):
+            t += args.dt
+            solver.linear_step(args.dt, 1.0, t, work)  # exactly what solve() does per step
+        t1 = time.perf_counter()
+        for _ in range(chunk):
+            system.ksp.solve(rhs, x)
+        t2 = time.perf_counter()
+        for _ in range(chunk):
+            system.B.mult(x, rhs)
+        t3 = time.perf_counter()
+        step_t.append((t1 - t0) / chunk)
+        bare_t.append((t2 - t1) / chunk)
+        mult_t.append((t3 - t2) / chunk)
+    ratios = np.array(step_t) / np.array(bare_t)
+
+    centre = solution.evaluate([[0.5], [0.5]], args.t_end)[0]
+    exact = problem.exact([[0.5], [0.5]], args.t_end)[0]
+    print(f"plate {args.resolution}x{args.resolution} P1 quadrilaterals, backward Euler, dt={args.dt:g}, "
+          f"t_end={args.t_end:g}: {steps} steps, {solution.counters['dofs']} DOFs, "
+          f"LU by {solver.lu_package}, nnz {solution.counters['nnz']}")
+    print(f"  centre T({args.t_end:g}) = {centre:.5f} (exact {exact:.5f}, error {centre - exact:+.2e})")
+    print(f"  whole run after JIT: {best_run:.2f} s (setup {best_setup:.3f} s + solve {best_solve:.2f} s, "
+          f"{best_solve / steps * 1e3:.3f} ms per step); paper's FEM at 81x81: {PAPER_FEM_81:.0f} s "
+          "(Table 3; its end time and machine unknown)")
+    print(f"  {args.chunks} alternating chunks of {chunk}: per step {np.median(step_t) * 1e3:.3f} ms, bare KSP.solve "
+          f"{np.median(bare_t) * 1e3:.3f} ms, B mat-vec {np.median(mult_t) * 1e3:.3f} ms (medians)")
+    print(f"  ratio step / bare solve: median {np.median(ratios):.2f}, range {ratios.min():.2f}-{ratios.max():.2f} "
+          "(target <= 2)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,948 @@
+"""Lagrange finite elements with DOLFINx 0.11: the anchor of heatbench.
+
+The weak form of :math:`\\rho c\\,T_t = \\nabla\\cdot(k(T)\\nabla T) + s` with Dirichlet data
+:math:`T = g` on :math:`\\Gamma_D` and outward flux :math:`k\\,\\partial_n T = q` on the
+Neumann sides :math:`\\Gamma_N` is: find :math:`T_h(t) \\in V_h` (Lagrange P1/P2),
+:math:`T_h = g_h` on :math:`\\Gamma_D`, with
+
+.. math::  \\int_\\Omega \\rho c\\,\\dot T_h v + \\int_\\Omega k(T_h)\\nabla T_h\\cdot\\nabla v
+           = \\int_\\Omega s_h v + \\sum_{\\Gamma_N}\\int_{\\Gamma_N} q_h v\\,ds
+           \\qquad \\forall v \\in V_h^0 ,
+
+where :math:`g_h, s_h, q_h` are the Lagrange interpolants of the problem's fields (the DOLFINx
+idiom for Python data: nodal values at the DOF coordinates; :math:`q_h` of each side lives on
+that side's DOFs only). The theta scheme (``theta = 1`` backward Euler, ``0.5`` Crank-Nicolson)
+with :math:`M = \\int \\rho c\\,\\phi_j\\phi_i`, :math:`K = \\int k\\nabla\\phi_j\\cdot\\nabla\\phi_i`
+and the load :math:`F(t)` reads
+
+.. math::  (M + \\theta h K)\\,T^{n+1} = (M - (1-\\theta) h K)\\,T^n
+           + h\\,[\\theta F(t^{n+1}) + (1-\\theta) F(t^n)],
+
+with the Dirichlet rows replaced by :math:`T^{n+1} = g_h(t^{n+1})` and the known columns
+lifted to the right-hand side (``apply_lifting`` / ``set_bc``). For constant :math:`k` the
+matrices :math:`A = M + \\theta hK` and :math:`B = M - (1-\\theta)hK` are assembled and
+:math:`A` factorised once per step size; a step is then one product :math:`BT^n`, the lifting
+(a cached vector while :math:`g_h` does not change) and one solve. The load is assembled again
+only when the interpolated source or flux changes. For :math:`k(T)` every step is a
+nonlinear problem solved by Newton's method (PETSc SNES through
+``dolfinx.fem.petsc.NonlinearProblem``, exact Jacobian from UFL).
+
+Meshes are ``dolfinx.mesh.create_interval / create_rectangle / create_box`` with
+``problem.domain.grid_shape(N) - 1`` cells per axis. Triangles use ``diagonal="right"``: the
+"/" diagonal from each square's lower-left to its upper-right corner, the same split as
+scikit-fem's ``MeshTri.init_tensor``, so ``fem-dolfinx`` and ``fem-skfem`` solve the same
+discrete system on intervals, quadrilaterals and triangles. (``fem-skfem`` integrates the source
+and the fluxes at quadrature points instead of interpolating them; for data in the FE space,
+constants for instance, the loads agree exactly, otherwise they differ by the interpolation
+error, :math:`O(h^{p+1})`.)
+
+The initial state is the interpolant of the initial field at every DOF, Dirichlet DOFs
+included (as in ``fem-skfem``); the Dirichlet values enter from the first step on.
+
+MPI: everything works on a distributed mesh (``mpiexec -n P``); the :class:`~comparison.Solution`
+holds the owned DOFs of all ranks gathered in global DOF order, identical on every rank, and
+:meth:`~comparison.Solution.evaluate` is a collective point evaluation whose result is returned
+on every rank.
+
+The reference ``"dolfinx"`` (:func:`dolfinx_reference`) is a fine P2 Crank-Nicolson run with its
+own error estimate from a twice coarser run, cached in memory and on disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from comparison.problem import Box, Dirichlet, Problem
+from comparison.registry import register_reference, register_solver
+from comparison.solution import Solution
+from comparison.solver import ParameterError, Solver
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Cells that fit each dimension; the first is the default for ``cell="auto"``.
+CELLS: dict[int, tuple[str, ...]] = {
+    1: ("interval",),
+    2: ("quadrilateral", "triangle"),
+    3: ("hexahedron", "tetrahedron"),
+}
+
+#: How triangles split the squares of the grid (``dolfinx.mesh.DiagonalType``).
+DIAGONALS: tuple[str, ...] = ("right", "left", "crossed", "left_right", "right_left")
+
+#: Options prefix of the PETSc objects of this solver.
+_PREFIX = "heatbench_fem_dolfinx_"
+
+
+class ConvergenceError(RuntimeError):
+    """A nonlinear time step did not converge."""
+
+
+# -- pure helpers ----------------------------------------------------------------------------
+def time_steps(output_times: tuple[float, ...], dt: float) -> Iterator[tuple[float, float, int | None]]:
+    """Yield ``(t_new, h, output_index | None)`` for the march through ``output_times``.
+
+    Steps of ``dt`` from the previous output time, the last one before each output time
+    shortened to land on it exactly; a step within 1e-9 relative of ``dt`` counts as ``dt`` (so
+    that it reuses the factorised system).
+    """
+    t0 = 0.0
+    for i, t_out in enumerate(output_times):
+        n = max(1, int(math.ceil((t_out - t0) / dt - 1e-9)))
+        for j in range(1, n + 1):
+            if j < n:
+                yield t0 + j * dt, dt, None
+            else:
+                h = t_out - (t0 + (n - 1) * dt)
+                yield t_out, (dt if abs(h - dt) <= 1e-9 * dt else h), i
+        t0 = t_out
+
+
+def rannacher_steps(
+    steps: Iterator[tuple[float, float, int | None]], n: int
+) -> Iterator[tuple[float, float, float | None, int | None]]:
+    """Rannacher start-up: the first ``n`` steps are each replaced by two backward Euler half steps.
+
+    Yields ``(t_new, h, theta_override | None, output_index | None)``; ``theta_override`` is 1
+    for the half steps and None for the ordinary ones. Damps the stiff modes that Crank-Nicolson
+    leaves undamped after non-smooth initial data (Rannacher, Numer. Math. 43 (1984) 309-327).
+    """
+    for k, (t, h, out) in enumerate(steps):
+        if k < n:
+            yield t - 0.5 * h, 0.5 * h, 1.0, None
+            yield t, 0.5 * h, 1.0, out
+        else:
+            yield t, h, None, out
+
+
+def q2_grid_weights(x: FloatArray, lower: float, h: float, n_cells: int) -> tuple[npt.NDArray[np.intp], FloatArray]:
+    """Piecewise-quadratic Lagrange interpolation on a uniform grid, one axis.
+
+    The nodes are ``lower + j h/2``, ``j = 0 .. 2 n_cells``; the cell of ``x`` is
+    :math:`e = \\lfloor (x - x_0)/h \\rfloor` (clipped), its local coordinate :math:`\\xi \\in [0, 1]`, and
+    the weights of nodes :math:`2e, 2e+1, 2e+2` are the P2 shape functions
+    :math:`(1-\\xi)(1-2\\xi),\\ 4\\xi(1-\\xi),\\ \\xi(2\\xi-1)`.
+
+    Returns ``(index (3, n), weight (3, n))``.
+    """
+    s = (np.asarray(x, dtype=float) - lower) / h
+    e = np.clip(np.floor(s).astype(np.intp), 0, n_cells - 1)
+    xi = s - e
+    w = np.stack([(1 - xi) * (1 - 2 * xi), 4 * xi * (1 - xi), xi * (2 * xi - 1)])
+    idx = np.stack([2 * e, 2 * e + 1, 2 * e + 2])
+    return idx, w
+
+
+def q2_grid_evaluate(table: FloatArray, lower: tuple[float, ...], h: tuple[float, ...], x: FloatArray) -> FloatArray:
+    """Evaluate the tensor-product P2 (Q2) field with nodal ``table`` (shape ``(2n_d+1, ...)``) at ``x``.
+
+    ``h`` is the node spacing per axis (cells of size ``2 h``).
+
+    :math:`T(x) = \\sum_{a,b,\\dots} w^{(0)}_a(x_0) w^{(1)}_b(x_1)\\cdots\\,T_{i_a j_b \\dots}`, with the
+    one-axis weights of :func:`q2_grid_weights`. This is exactly the DOLFINx Lagrange P2
+    function on a structured interval / quadrilateral / hexahedron mesh.
+    """
+    x = np.asarray(x, dtype=float).reshape(len(lower), -1)
+    dim = len(lower)
+    per_axis = [q2_grid_weights(x[d], lower[d], 2.0 * h[d], (table.shape[d] - 1) // 2) for d in range(dim)]
+    out = np.zeros(x.shape[1])
+    for combo in np.ndindex(*(3,) * dim):
+        idx = tuple(per_axis[d][0][combo[d]] for d in range(dim))
+        w = np.prod([per_axis[d][1][combo[d]] for d in range(dim)], axis=0)
+        out += w * table[idx]
+    return out
+
+
+# -- mesh and UFL checks -----------------------------------------------------------------------
+def structured_mesh(comm: Any, domain: Box, resolution: int, cell: str, diagonal: str = "right") -> Any:
+    """The DOLFINx mesh of ``domain`` with ``domain.grid_shape(resolution) - 1`` cells per axis.
+
+    ``create_interval`` / ``create_rectangle`` (``diagonal`` splits the squares into triangles)
+    / ``create_box``, distributed over ``comm``.
+    """
+    from dolfinx import mesh
+
+    n = [s - 1 for s in domain.grid_shape(resolution)]
+    if domain.dim == 1:
+        return mesh.create_interval(comm, n[0], [domain.lower[0], domain.upper[0]])
+    cell_type = getattr(mesh.CellType, cell)
+    corners = [np.asarray(domain.lower), np.asarray(domain.upper)]
+    if domain.dim == 2:
+        return mesh.create_rectangle(comm, corners, n, cell_type, diagonal=getattr(mesh.DiagonalType, diagonal))
+    return mesh.create_box(comm, corners, n, cell_type)
+
+
+def _ufl_conductivity_problem(problem: Problem) -> str | None:
+    """None when ``k(T)`` applied to a UFL coefficient gives a UFL expression, else the reason."""
+    try:
+        import basix.ufl
+        import dolfinx_solver  # noqa: F401
+        import ufl
+
+        cell = CELLS[problem.dim][0]
+        domain = ufl.Mesh(basix.ufl.element("Lagrange", cell, 1, shape=(problem.dim,)))
+        T = ufl.Coefficient(ufl.FunctionSpace(domain, basix.ufl.element("Lagrange", cell, 1)))
+        k = problem.material.conductivity(T)
+    except Exception as exc:
+        return (f"k(T) cannot be written in UFL ({type(exc).__name__}: {exc}); fem-dolfinx needs a conductivity "
+                "built from arithmetic on T (e.g. 1 + b*T + g*T**2)")
+    if isinstance(k, (int, float)) or isinstance(k, ufl.core.expr.Expr):
+        return None
+    return f"k(T) applied to a UFL coefficient returned {type(k).__name__}, not a UFL expression"
+
+
+# -- point evaluation --------------------------------------------------------------------------
+class PointEvaluator:
+    """``interpolator(x, nodal)`` for :class:`~comparison.Solution`: DOLFINx point evaluation.
+
+    ``nodal`` holds the values of all global DOFs in global order (the Solution's ordering).
+    Each rank copies its owned and ghost entries into a Function, finds the cells of the
+    points it holds (bounding-box tree, ``compute_collisions_points``,
+    ``compute_colliding_cells``), evaluates with ``Function.eval``, and the values are gathered
+    so that every rank returns all of them; a point found on several ranks takes the value of
+    the lowest rank. Points are clipped into the box first (the field lives only there).
+    Collective: call it on every rank in the same order.
+    """
+
+    def __init__(self, V: Any, domain: Box, cache_size: int = 8) -> None:
+        self._V = V
+        self._domain = domain
+        imap = V.dofmap.index_map
+        n_local = imap.size_local + imap.num_ghosts
+        self._local_to_global = imap.local_to_global(np.arange(n_local, dtype=np.int32))
+        self._cache: dict[tuple[tuple[int, ...], int], tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp]]]
+        self._cache = {}
+        self._cache_size = cache_size
+        self._tree = None
+        self._u = None
+
+    def _locate(self, x: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp]]:
+        from dolfinx import geometry
+
+        key = (x.shape, hash(x.tobytes()))
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        msh = self._V.mesh
+        if self._tree is None:
+            self._tree = geometry.bb_tree(msh, msh.topology.dim)
+        lo = np.asarray(self._domain.lower)[:, None]
+        up = np.asarray(self._domain.upper)[:, None]
+        pts = np.zeros((x.shape[1], 3))
+        pts[:, : x.shape[0]] = np.clip(x, lo, up).T
+        candidates = geometry.compute_collisions_points(self._tree, pts)
+        colliding = geometry.compute_colliding_cells(msh, candidates, pts)
+        offsets = np.asarray(colliding.offsets)
+        found = np.flatnonzero(offsets[1:] > offsets[:-1])
+        cells = np.asarray(colliding.array)[offsets[found]].astype(np.int32)
+        if len(self._cache) >= self._cache_size:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = hit = (pts[found], cells, found)
+        return hit
+
+    def __call__(self, x: FloatArray, nodal: FloatArray) -> FloatArray:
+        from dolfinx import fem
+
+        x = np.ascontiguousarray(np.asarray(x, dtype=float).reshape(self._domain.dim, -1))
+        if self._u is None:
+            self._u = fem.Function(self._V)
+        self._u.x.array[:] = np.asarray(nodal, dtype=float)[self._local_to_global]
+        pts, cells, found = self._locate(x)
+        local = self._u.eval(pts, cells, tol=1e-13).reshape(-1) if found.size else np.zeros(0)
+        comm = self._V.mesh.comm
+        parts = comm.allgather((found, local)) if comm.size > 1 else [(found, local)]
+        out = np.full(x.shape[1], np.nan)
+        for idx, vals in reversed(parts):  # the lowest rank writes last and wins
+            out[idx] = vals
+        return out
+
+
+# -- the solver ------------------------------------------------------------------------------
+@dataclass
+class _ThetaSystem:
+    """The factorised linear theta step for one step size ``h`` and one ``theta``."""
+
+    h: float
+    theta: float
+    A: Any  # PETSc Mat: M + theta h K, Dirichlet rows and columns replaced by the identity
+    B: Any  # PETSc Mat: M - (1 - theta) h K
+    ksp: Any  # PETSc KSP on A
+    lift: Any  # PETSc Vec: -A_{:,D} g for g = lift_g
+    lift_g: FloatArray | None = None
+    nnz: int = 0
+
+
+@register_solver
+class FemDolfinx(Solver):
+    """DOLFINx 0.11 Lagrange P1/P2 with the theta scheme; Newton (SNES) for k(T); MPI-parallel.
+
+    Parameters
+    ----------
+    degree : 1 | 2
+        Polynomial degree of the Lagrange element.
+    cell : "auto" | "interval" | "triangle" | "quadrilateral" | "tetrahedron" | "hexahedron"
+        Cell type; ``"auto"`` is interval / quadrilateral / hexahedron in 1D / 2D / 3D.
+    diagonal : "right" | "left" | "crossed" | "left_right" | "right_left"
+        How triangles split the grid's squares (``dolfinx.mesh.DiagonalType``); ``"right"``
+        ("/") is scikit-fem's ``MeshTri.init_tensor``. Tetrahedra use DOLFINx's own split of
+        each cube into six (not scikit-fem's).
+    theta : float in [0, 1]
+        1 backward Euler, 0.5 Crank-Nicolson.
+    dt : float
+        Time step; the last step before each output time is shortened to land on it.
+    startup_steps : int
+        Rannacher start-up: the first ``startup_steps`` steps are each taken as two backward
+        Euler half steps (0: none). Keeps Crank-Nicolson second order after rough data.
+    linear_solver : "lu" | "cg"
+        ``"lu"``: PETSc ``preonly`` + LU, factorised once per step size. ``"cg"``: CG
+        preconditioned by algebraic multigrid, hypre BoomerAMG when this PETSc has hypre, else
+        PETSc's GAMG (the PyPI ``dolfinx-solver-real`` wheel has no hypre, so GAMG), to the
+        relative residual ``linear_tol``, started from the previous state.
+    lu_package : "auto" | "petsc" | "mumps" | "superlu_dist"
+        Who factorises: ``"auto"`` is PETSc's own sparse LU (nested-dissection ordering, the
+        fastest for these sizes) on one process and MUMPS on several.
+    linear_tol : float
+        Relative residual tolerance of CG.
+    nonlinear_tol : float
+        A Newton step has converged when the max-norm of its update is at most
+        ``nonlinear_tol * max(1, |T|_max)`` (the criterion of ``fem-skfem``).
+    max_iterations : int
+        Newton iterations allowed per time step; a step that needs more raises
+        :class:`ConvergenceError`.
+
+    Counters: ``steps``, ``dofs``, ``cells``, ``nnz`` (of the system matrix),
+    ``newton_iterations`` (summed over the steps), ``factorizations``, ``mpi_size``.
+    """
+
+    name = "fem-dolfinx"
+    family = "fem"
+    description = "DOLFINx 0.11 Lagrange P1/P2 FEM, theta scheme, Newton (SNES) for k(T), MPI"
+    requires = ("dolfinx", "petsc4py", "mpi4py", "ufl")
+    parameters = {
+        "degree": 1,
+        "cell": "auto",
+        "diagonal": "right",
+        "theta": 1.0,
+        "dt": 1e-4,
+        "startup_steps": 0,
+        "linear_solver": "lu",
+        "lu_package": "auto",
+        "linear_tol": 1e-12,
+        "nonlinear_tol": 1e-10,
+        "max_iterations": 50,
+    }
+    choices = {
+        "degree": (1, 2),
+        "cell": ("auto", "interval", "triangle", "quadrilateral", "tetrahedron", "hexahedron"),
+        "diagonal": DIAGONALS,
+        "linear_solver": ("lu", "cg"),
+        "lu_package": ("auto", "petsc", "mumps", "superlu_dist"),
+    }
+
+    @classmethod
+    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The defaults merged with ``params``; also checks the ranges of the numbers."""
+        params = dict(params or {})
+        if "cell" in params and (params["cell"] is None or params["cell"] == "None"):
+            params["cell"] = "auto"
+        p = super().resolve(params)
+        if not 0.0 <= p["theta"] <= 1.0:
+            raise ParameterError(
+                f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
+            )
+        for key in ("dt", "linear_tol", "nonlinear_tol"):
+            if not p[key] > 0:
+                raise ParameterError(f"{cls.name}: {key}={p[key]!r} must be positive")
+        if p["max_iterations"] < 1:
+            raise ParameterError(f"{cls.name}: max_iterations={p['max_iterations']!r} must be at least 1")
+        if p["startup_steps"] < 0:
+            raise ParameterError(f"{cls.name}: startup_steps={p['startup_steps']!r} must not be negative")
+        return p
+
+    def supports(self, problem: Problem) -> tuple[bool, str | None]:
+        """Any 1D-3D box problem; k(T) must be expressible in UFL (arithmetic on T)."""
+        if problem.dim not in CELLS:
+            return False, f"{problem.dim}D domains are not supported"
+        cell = self.params.get("cell", "auto")
+        if cell not in ("auto", None) and cell not in CELLS[problem.dim]:
+            fits = ", ".join(CELLS[problem.dim])
+            return False, f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {fits})"
+        if not problem.is_linear:
+            reason = _ufl_conductivity_problem(problem)
+            if reason:
+                return False, reason
+        return True, None
+
+    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
+        """degree + 1 in L2 and at the nodes."""
+        return float(self.resolve(params)["degree"] + 1)
+
+    # -- setup ---------------------------------------------------------------------------
+    def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
+        p = self.resolve(params)
+        self.params = p
+        ok, reason = self.supports(problem)
+        if not ok:
+            raise ParameterError(f"{self.name}: {reason}")
+        if int(resolution) < 2:
+            raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
+        import dolfinx_solver  # noqa: F401  (orders MPI ahead of the bindings)
+        from dolfinx import fem
+        from mpi4py import MPI
+
+        self.problem = problem
+        self.comm = MPI.COMM_WORLD
+        self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
+        package = p["lu_package"]
+        self.lu_package = package if package != "auto" else ("petsc" if self.comm.size == 1 else "mumps")
+        if self.lu_package == "petsc" and self.comm.size > 1:
+            raise ParameterError(f"{self.name}: lu_package='petsc' is serial; use 'mumps' or 'superlu_dist' with MPI")
+        self.msh = structured_mesh(self.comm, problem.domain, int(resolution), self.cell, p["diagonal"])
+        self.V = fem.functionspace(self.msh, ("Lagrange", p["degree"]))
+        imap = self.V.dofmap.index_map
+        self.n_owned, self.n_dofs = imap.size_local, imap.size_global
+        self.x_local = self.V.tabulate_dof_coordinates()[:, : problem.dim].T.copy()  # (dim, owned + ghosts)
+        self._locate_sides()
+        self._setup_dirichlet()
+        self._setup_loads()
+        self.u = fem.Function(self.V, name="T")  # T^n, overwritten by T^{n+1}
+        self._systems: dict[tuple[float, float], _ThetaSystem] = {}
+        with self.jit():
+            residual = self._compile_linear() if problem.is_linear else self._compile_nonlinear()
+        if residual is not None:
+            self.newton = self._newton_solver(residual)  # finds the compiled forms in the JIT cache
+
+    def _locate_sides(self) -> None:
+        """Boundary facets per side, facet tags (side i has tag i + 1) and the measures."""
+        import ufl
+        from dolfinx import mesh
+
+        msh, domain = self.msh, self.problem.domain
+        fdim = msh.topology.dim - 1
+        msh.topology.create_connectivity(fdim, msh.topology.dim)
+        self.side_facets = {
+            s: mesh.locate_entities_boundary(msh, fdim, lambda x, s=s: domain.side_mask(s, x[: domain.dim]))
+            for s in domain.sides
+        }
+        self.side_ids = {s: i + 1 for i, s in enumerate(domain.sides)}
+        facets = np.concatenate([self.side_facets[s] for s in domain.sides]).astype(np.int32)
+        tags = np.concatenate([np.full(self.side_facets[s].size, self.side_ids[s], np.int32) for s in domain.sides])
+        order = np.argsort(facets, kind="stable")
+        tagged = mesh.meshtags(msh, fdim, facets[order], tags[order])
+        self.ds = ufl.Measure("ds", domain=msh, subdomain_data=tagged)
+        self.dx = ufl.Measure("dx", domain=msh)
+
+    def _side_dofs(self, side: str) -> npt.NDArray[np.int32]:
+        from dolfinx import fem
+
+        fdim = self.msh.topology.dim - 1
+        return np.asarray(fem.locate_dofs_topological(self.V, fdim, self.side_facets[side].astype(np.int32)),
+                          dtype=np.int32)
+
+    def _setup_dirichlet(self) -> None:
+        """The DOFs of the Dirichlet sides and, per side in mapping order, where its values go.
+
+        Later sides overwrite earlier ones at shared corners, as in :meth:`Problem.dirichlet`;
+        consecutive sides with the same condition object are evaluated in one call.
+        """
+        from dolfinx import fem
+
+        problem = self.problem
+        sides = [(s, c) for s, c in problem.boundary.items() if isinstance(c, Dirichlet)]
+        dofs = np.unique(np.concatenate([self._side_dofs(s) for s, _ in sides])) if sides else np.zeros(0, np.int32)
+        self.dirichlet_dofs = dofs.astype(np.int32)
+        groups: list[tuple[Dirichlet, npt.NDArray[np.int32]]] = []  # consecutive sides of one condition merged
+        for side, cond in sides:
+            d = self._side_dofs(side)
+            if groups and groups[-1][0] is cond:
+                groups[-1] = (cond, np.union1d(groups[-1][1], d))
+            else:
+                groups.append((cond, d))
+        # (condition, positions in dirichlet_dofs, coordinates): one call of each condition per step
+        self.dirichlet_parts = [(cond, np.searchsorted(self.dirichlet_dofs, d), self.x_local[:, d].copy())
+                                for cond, d in groups]
+        self._g_values = np.zeros(self.dirichlet_dofs.size)
+        self.g = fem.Function(self.V, name="g")
+        self.bcs = [fem.dirichletbc(self.g, self.dirichlet_dofs)] if self.dirichlet_dofs.size else []
+
+    def _setup_loads(self) -> None:
+        """Functions for the interpolated source and side fluxes at the old and new time."""
+        from dolfinx import fem
+
+        problem = self.problem
+        self.flux_sides = [s for s in problem.neumann_sides
+                           if callable(problem.condition(s).flux) or float(problem.condition(s).flux) != 0.0]
+        self.flux_dofs = {s: self._side_dofs(s) for s in self.flux_sides}
+        self.has_load = problem.has_source or bool(self.flux_sides)
+        self.f_new, self.f_old = fem.Function(self.V), fem.Function(self.V)
+        self.q_new = {s: fem.Function(self.V) for s in self.flux_sides}
+        self.q_old = {s: fem.Function(self.V) for s in self.flux_sides}
+        self._load_values: FloatArray | None = None
+
+    def _load(self, f: Any, q: Mapping[str, Any], v: Any) -> Any:
+        """The UFL load :math:`\\int s_h v + \\sum_{\\Gamma_N} \\int q_h v\\,ds` (None without one)."""
+        terms = [f * v * self.dx] if self.problem.has_source else []
+        terms += [q[s] * v * self.ds(self.side_ids[s]) for s in self.flux_sides]
+        return sum(terms[1:], terms[0]) if terms else None
+
+    def _compile_linear(self) -> None:
+        """One bilinear form :math:`a_\\beta(T, v) = \\int c\\,Tv + \\beta\\int k\\nabla T\\cdot\\nabla v`:
+        ``A`` is :math:`a_{\\theta h}`, ``B`` is :math:`a_{-(1-\\theta)h}`; and the load form."""
+        import ufl
+        from dolfinx import fem
+        from dolfinx.fem import petsc as fem_petsc
+        from petsc4py import PETSc
+
+        msh, V, dx = self.msh, self.V, self.dx
+        T, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
+        k = fem.Constant(msh, PETSc.ScalarType(self.problem.material.conductivity))
+        self.beta = fem.Constant(msh, PETSc.ScalarType(0.0))
+        self.a_form = fem.form(c * T * v * dx + self.beta * k * ufl.inner(ufl.grad(T), ufl.grad(v)) * dx)
+        load = self._load(self.f_new, self.q_new, v)
+        self.load_form = fem.form(load) if load is not None else None
+        self.load_vecs = [fem_petsc.create_vector(V), fem_petsc.create_vector(V)] if load is not None else None
+        return None
+
+    def _compile_nonlinear(self) -> Any:
+        """The theta-scheme residual with k(T) in UFL (returned; its form and Jacobian are compiled).
+
+        .. math:: R(T; v) = \\int c\\,(T - T^n) v + h\\int [\\theta k(T)\\nabla T
+                  + (1-\\theta) k(T^n)\\nabla T^n]\\cdot\\nabla v - h[\\theta L^{n+1}(v) + (1-\\theta) L^n(v)]
+
+        The Jacobian is UFL's Gateaux derivative of R (exact Newton).
+        """
+        import ufl
+        from dolfinx import fem
+        from petsc4py import PETSc
+
+        msh, V, dx = self.msh, self.V, self.dx
+        v = ufl.TestFunction(V)
+        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
+        self.h_c = fem.Constant(msh, PETSc.ScalarType(self.params["dt"]))
+        self.theta_c = fem.Constant(msh, PETSc.ScalarType(self.params["theta"]))
+        self.u_old = fem.Function(V, name="T_old")
+        k = self.problem.material.conductivity
+        u, u0, h, th = self.u, self.u_old, self.h_c, self.theta_c
+        R = (c * (u - u0) * v * dx
+             + h * th * k(u) * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx
+             + h * (1 - th) * k(u0) * ufl.inner(ufl.grad(u0), ufl.grad(v)) * dx)
+        if self.has_load:
+            load_new, load_old = self._load(self.f_new, self.q_new, v), self._load(self.f_old, self.q_old, v)
+            R = R - h * th * load_new - h * (1 - th) * load_old
+        fem.form(R)
+        fem.form(ufl.derivative(R, u))
+        return R
+
+    def _newton_solver(self, R: Any) -> Any:
+        """``NonlinearProblem`` (SNES ``newtonls``, no line search, LU) with the max-norm update test."""
+        from dolfinx.fem.petsc import NonlinearProblem
+        from petsc4py import PETSc
+
+        options = {
+            "snes_type": "newtonls",
+            "snes_linesearch_type": "basic",
+            "snes_max_it": self.params["max_iterations"],
+            "ksp_type": "preonly",
+            "pc_type": "lu",
+            "pc_factor_mat_solver_type": self.lu_package,
+        }
+        if self.lu_package == "petsc":
+            options["pc_factor_mat_ordering_type"] = "nd"
+        problem = NonlinearProblem(R, self.u, bcs=self.bcs, petsc_options_prefix=_PREFIX + "newton_",
+                                   petsc_options=options)
+        tol, max_it = self.params["nonlinear_tol"], self.params["max_iterations"]
+        reasons = PETSc.SNES.ConvergedReason
+
+        def converged(snes: Any, it: int, norms: tuple[float, float, float]) -> int:
+            if it == 0:
+                return reasons.CONVERGED_FNORM_ABS if norms[2] == 0.0 else reasons.ITERATING
+            update = snes.getSolutionUpdate().norm(PETSc.NormType.NORM_INFINITY)
+            if not math.isfinite(update):
+                return reasons.DIVERGED_FNORM_NAN
+            if update <= tol * max(1.0, snes.getSolution().norm(PETSc.NormType.NORM_INFINITY)):
+                return reasons.CONVERGED_SNORM_RELATIVE
+            return reasons.DIVERGED_MAX_IT if it >= max_it else reasons.ITERATING
+
+        problem.solver.setConvergenceTest(converged)
+        return problem
+
+    # -- pieces of the step ----------------------------------------------------------------
+    def _set_dirichlet(self, t: float) -> FloatArray:
+        """Interpolate the Dirichlet data at ``t`` into ``g`` on the Dirichlet DOFs (owned and ghost)."""
+        values = self._g_values
+        for cond, pos, x in self.dirichlet_parts:
+            values[pos] = cond(x, t)
+        self.g.x.array[self.dirichlet_dofs] = values
+        return values
+
+    def _set_loads(self, t: float, f: Any, q: Mapping[str, Any]) -> bool:
+        """Interpolate the source and the fluxes at ``t`` into ``f`` and ``q``; True if they changed."""
+        parts = []
+        if self.problem.has_source:
+            f.x.array[:] = self.problem.source_values(self.x_local, t)
+            parts.append(f.x.array)
+        for s in self.flux_sides:
+            d = self.flux_dofs[s]
+            q[s].x.array[d] = self.problem.condition(s)(self.x_local[:, d], t)
+            parts.append(q[s].x.array[d])
+        values = np.concatenate(parts) if parts else np.zeros(0)
+        changed = self._load_values is None or not np.array_equal(values, self._load_values)
+        self._load_values = values.copy()
+        return changed
+
+    def _assemble_load(self, vec: Any) -> None:
+        from dolfinx.fem import petsc as fem_petsc
+        from petsc4py import PETSc
+
+        with vec.localForm() as loc:
+            loc.set(0.0)
+        fem_petsc.assemble_vector(vec, self.load_form)
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+    def system(self, h: float, theta: float) -> _ThetaSystem:
+        """Assemble :math:`A = M + \\theta hK` (Dirichlet rows of the identity), :math:`B = M - (1-\\theta)hK`,
+        and factorise A (or set up CG + AMG); cached per ``(h, theta)``."""
+        key = (float(f"{h:.12g}"), float(theta))
+        found = self._systems.get(key)
+        if found is not None:
+            return found
+        from dolfinx.fem import petsc as fem_petsc
+        from petsc4py import PETSc
+
+        self.beta.value = theta * h
+        A = fem_petsc.assemble_matrix(self.a_form, bcs=self.bcs)
+        A.assemble()
+        self.beta.value = -(1.0 - theta) * h
+        B = fem_petsc.assemble_matrix(self.a_form)
+        B.assemble()
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(f"{_PREFIX}{len(self._systems)}_")
+        ksp.setOperators(A)
+        pc = ksp.getPC()
+        if self.params["linear_solver"] == "lu":
+            ksp.setType(PETSc.KSP.Type.PREONLY)
+            pc.setType(PETSc.PC.Type.LU)
+            pc.setFactorSolverType(self.lu_package)
+            if self.lu_package == "petsc":
+                pc.setFactorOrdering("nd")
+        else:
+            ksp.setType(PETSc.KSP.Type.CG)
+            ksp.setTolerances(rtol=self.params["linear_tol"], atol=1e-300, max_it=10_000)
+            ksp.setInitialGuessNonzero(True)
+            if PETSc.Sys.hasExternalPackage("hypre"):
+                pc.setType(PETSc.PC.Type.HYPRE)
+                pc.setHYPREType("boomeramg")
+            else:
+                pc.setType(PETSc.PC.Type.GAMG)
+        ksp.setUp()
+        nnz = int(A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"])
+        self._systems[key] = found = _ThetaSystem(h, theta, A, B, ksp, fem_petsc.create_vector(self.V), nnz=nnz)
+        return found
+
+    def _lifting(self, s: _ThetaSystem, g: FloatArray) -> Any:
+        """:math:`-A_{:,D}\\,g` by ``apply_lifting``, recomputed only when ``g`` changes."""
+        if s.lift_g is not None and np.array_equal(s.lift_g, g):
+            return s.lift
+        from dolfinx.fem import petsc as fem_petsc
+        from petsc4py import PETSc
+
+        self.beta.value = s.theta * s.h
+        with s.lift.localForm() as loc:
+            loc.set(0.0)
+        fem_petsc.apply_lifting(s.lift, [self.a_form], bcs=[self.bcs])
+        s.lift.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        s.lift_g = g.copy()
+        return s.lift
+
+    def linear_step(self, h: float, theta: float, t: float, rhs: Any) -> None:
+        """One linear theta step to ``t``: ``rhs = B T^n + h F_theta - A_{:,D} g``, ``rhs_D = g``, solve."""
+        from dolfinx.fem import petsc as fem_petsc
+
+        s = self.system(h, theta)
+        x = self.u.x.petsc_vec
+        s.B.mult(x, rhs)
+        if self.load_vecs is not None:
+            new, old = self.load_vecs
+            rhs.axpy(h * theta, new)
+            if theta < 1.0:
+                rhs.axpy(h * (1.0 - theta), old)
+        if self.bcs:
+            rhs.axpy(1.0, self._lifting(s, self._set_dirichlet(t)))
+            fem_petsc.set_bc(rhs, self.bcs)
+        s.ksp.solve(rhs, x)
+        self.u.x.scatter_forward()
+
+    def nonlinear_step(self, h: float, theta: float, t: float) -> int:
+        """One theta step to ``t`` with k(T) by Newton's method; returns the iterations."""
+        self.h_c.value, self.theta_c.value = h, theta
+        self.u_old.x.array[:] = self.u.x.array
+        if self.bcs:
+            self._set_dirichlet(t)
+            self.u.x.array[self.dirichlet_dofs] = self.g.x.array[self.dirichlet_dofs]
+        self.newton.solve()
+        snes = self.newton.solver
+        reason, its = snes.getConvergedReason(), snes.getIterationNumber()
+        if reason <= 0:
+            raise ConvergenceError(
+                f"{self.name}: Newton did not converge in the step to t={t:g} (dt={h:g}) after {its} "
+                f"iterations (SNES reason {reason}); tolerance nonlinear_tol={self.params['nonlinear_tol']:g}; "
+                "try a smaller dt or more max_iterations"
+            )
+        return its
+
+    def _gather(self, local: FloatArray) -> FloatArray:
+        """Owned entries of all ranks, concatenated in rank order (which is global DOF order)."""
+        if self.comm.size == 1:
+            return np.array(local, dtype=float, copy=True)
+        return np.concatenate(self.comm.allgather(np.asarray(local, dtype=float)), axis=-1)
+
+    # -- march -----------------------------------------------------------------------------
+    def solve(self) -> Solution:
+        from dolfinx.fem import petsc as fem_petsc
+        from petsc4py import PETSc
+
+        problem, p = self.problem, self.params
+        linear = problem.is_linear
+        self.u.x.array[:] = problem.initial_values(self.x_local)
+        values = np.empty((len(problem.output_times), self.n_dofs))
+        rhs = fem_petsc.create_vector(self.V) if linear else None
+        if linear and self.load_vecs is not None:  # F(0) into the "old" slot
+            self._set_loads(0.0, self.f_new, self.q_new)
+            self._assemble_load(self.load_vecs[1])
+        elif not linear and self.has_load:
+            self._set_loads(0.0, self.f_old, self.q_old)
+        steps = iterations = 0
+        march = rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"])
+        for t, h, theta_override, out in march:
+            theta = p["theta"] if theta_override is None else theta_override
+            if linear:
+                if self.load_vecs is not None:
+                    new, old = self.load_vecs
+                    if self._set_loads(t, self.f_new, self.q_new):
+                        self._assemble_load(new)
+                    else:
+                        old.copy(new)
+                self.linear_step(h, theta, t, rhs)
+                if self.load_vecs is not None:
+                    self.load_vecs.reverse()  # F(t) is the old load of the next step
+            else:
+                if self.has_load:
+                    self._set_loads(t, self.f_new, self.q_new)
+                iterations += self.nonlinear_step(h, theta, t)
+                if self.has_load:
+                    self.f_old.x.array[:] = self.f_new.x.array
+                    for s in self.flux_sides:
+                        self.q_old[s].x.array[:] = self.q_new[s].x.array
+            steps += 1
+            if out is not None:
+                values[out] = self._gather(self.u.x.array[: self.n_owned])
+        if linear:
+            nnz = max((s.nnz for s in self._systems.values()), default=0)
+        else:
+            nnz = int(self.newton.A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"])
+        counters = {
+            "steps": steps,
+            "dofs": int(self.n_dofs),
+            "cells": int(self.msh.topology.index_map(self.msh.topology.dim).size_global),
+            "nnz": nnz,
+            "newton_iterations": iterations,
+            "factorizations": len(self._systems) if linear else iterations,
+            "mpi_size": int(self.comm.size),
+        }
+        return Solution(
+            points=self._gather(self.x_local[:, : self.n_owned]),
+            times=np.asarray(problem.output_times),
+            values=values,
+            counters=counters,
+            interpolator=PointEvaluator(self.V, problem.domain),
+        )
+
+
+# -- DOLFINx as the reference ----------------------------------------------------------------------
+#: Bump when the reference computation changes, so that cached references are recomputed.
+REFERENCE_VERSION = "1"
+#: Default reference resolution (points along the shortest edge) per dimension, before the refinement.
+REFERENCE_RESOLUTION: dict[int, int] = {1: 401, 2: 81, 3: 21}
+REFERENCE_DT = 1e-4
+_reference_memory: dict[str, ReferenceField] = {}
+
+
+def reference_cache_dir() -> Path:
+    """``$HEATBENCH_CACHE`` or ``~/.cache/heatbench``: where references are kept as ``.npz``."""
+    return Path(os.environ.get("HEATBENCH_CACHE") or Path.home() / ".cache" / "heatbench")
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceField:
+    """A fine DOLFINx run as a field ``(x, t) -> values`` at the problem's output times.
+
+    The nodal values of the Lagrange ``degree`` field on the structured grid of interval,
+    quadrilateral or hexahedron cells (nodes every ``h`` per axis from ``lower``, cells of size
+    ``degree * h``), evaluated by :func:`q_grid_evaluate`: exactly the DOLFINx function, with
+    numpy only.
+
+    Attributes
+    ----------
+    resolution, degree, dt, theta
+        The settings of the run that gives the values.
+    estimated_error
+        Max-norm difference, over the output times and the nodes of the coarser run, between
+        this run and one with ``(resolution + 1) / 2`` points and twice the step: a
+        conservative estimate of the error of this field (that of the coarser run).
+    estimated_errors
+        The same per output time.
+    """
+
+    times: FloatArray
+    tables: FloatArray  # (len(times), *nodes per axis)
+    lower: tuple[float, ...]
+    h: tuple[float, ...]
+    resolution: int
+    degree: int
+    dt: float
+    theta: float
+    estimated_error: float
+    estimated_errors: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def description(self) -> str:
+        scheme = "Crank-Nicolson" if self.theta == 0.5 else f"theta={self.theta:g}"
+        return (f"DOLFINx P{self.degree} reference (N={self.resolution}, dt={self.dt:g}, {scheme}; "
+                f"estimated error {self.estimated_error:.2g})")
+
+    def __call__(self, x: npt.ArrayLike, t: float) -> FloatArray:
+        x = np.asarray(x, dtype=float).reshape(len(self.lower), -1)
+        i = int(np.argmin(np.abs(self.times - t)))
+        if abs(self.times[i] - t) > 1e-9 * max(1.0, abs(t)):
+            if t == 0.0:
+                raise ValueError("the DOLFINx reference is not stored at t = 0; use the problem's initial data")
+            raise ValueError(f"the DOLFINx reference has no output time {t} (it has {', '.join(map(str, self.times))})")
+        return q_grid_evaluate(self.tables[i], self.lower, self.h, x, self.degree)
+
+
+def q_grid_evaluate(
+    table: FloatArray, lower: tuple[float, ...], h: tuple[float, ...], x: FloatArray, degree: int = 2
+) -> FloatArray:
+    """Evaluate the tensor-product Lagrange field of ``degree`` 1 or 2 with nodal ``table`` at ``x``.
+
+    Degree 2 is :func:`q2_grid_evaluate`; degree 1 is multilinear interpolation with weights
+    :math:`1-\\xi,\\ \\xi` on the nodes :math:`e, e+1`.
+    """
+    if degree == 2:
+        return q2_grid_evaluate(table, lower, h, x)
+    x = np.asarray(x, dtype=float).reshape(len(lower), -1)
+    from scipy.interpolate import RegularGridInterpolator
+
+    axes = [lo + hd * np.arange(n) for lo, hd, n in zip(lower, h, table.shape)]
+    lo, up = np.array([a[0] for a in axes])[:, None], np.array([a[-1] for a in axes])[:, None]
+    return RegularGridInterpolator(axes, table)(np.clip(x, lo, up).T)
+
+
+def _grid_table(solution: Solution, domain: Box, resolution: int, degree: int) -> tuple[FloatArray, tuple[float, ...]]:
+    """The Solution's nodal values on the structured node grid: ``(tables (m, *shape), node spacing)``."""
+    cells = [s - 1 for s in domain.grid_shape(resolution)]
+    spacing = tuple(length / (n * degree) for length, n in zip(domain.lengths, cells))
+    shape = tuple(n * degree + 1 for n in cells)
+    idx = tuple(np.rint((solution.points[d] - domain.lower[d]) / spacing[d]).astype(np.intp) for d in range(domain.dim))
+    flat = np.ravel_multi_index(idx, shape)
+    if np.unique(flat).size != int(np.prod(shape)) or flat.size != int(np.prod(shape)):
+        raise RuntimeError("the reference DOFs do not fill the structured node grid")
+    tables = np.empty((solution.values.shape[0], int(np.prod(shape))))
+    tables[:, flat] = solution.values
+    return tables.reshape((-1, *shape)), spacing
+
+
+def _reference_run(problem: Problem, resolution: int, **params: Any) -> tuple[FloatArray, tuple[float, ...]]:
+    """Run :class:`FemDolfinx` (default cells) and return its values on the structured node grid."""
+    solver = FemDolfinx()
+    solver.setup(problem, resolution, cell="auto", **params)
+    return _grid_table(solver.solve(), problem.domain, resolution, params.get("degree", 1))
+
+
+@register_reference("dolfinx")
+def dolfinx_reference(
+    problem: Problem,
+    resolution: int | None = None,
+    degree: int = 2,
+    dt: float | None = None,
+    theta: float = 0.5,
+    startup_steps: int = 2,
+    cache: bool = True,
+) -> ReferenceField:
+    """A fine DOLFINx run of ``problem`` as a reference field, with its own error estimate.
+
+    Two runs, Lagrange ``degree`` (P2) on interval / quadrilateral / hexahedron cells with
+    Crank-Nicolson (``theta = 0.5``, Rannacher start-up of ``startup_steps`` steps): one with
+    ``(resolution + 1) / 2`` points and step ``2 dt``, one with ``resolution`` points and step
+    ``dt``. The field is the finer run; ``estimated_error`` is the max difference of the two at
+    the coarser run's nodes over all output times. With the P2 error ``O(h^3)`` and the
+    Crank-Nicolson error ``O(dt^2)`` the finer run is 4-8 times more accurate than that, so
+    the estimate is conservative.
+
+    Defaults: ``resolution`` = 2 * :data:`REFERENCE_RESOLUTION` - 1 (801 points in 1D, 161 in 2D,
+    41 in 3D), ``dt`` = :data:`REFERENCE_DT` / 2. The result is cached in memory and as ``.npz``
+    under :func:`reference_cache_dir` (written by MPI rank 0), keyed by the problem's fingerprint
+    (callables by source and closure values) and these settings.
+    """
+    from comparison.harness import problem_fingerprint
+
+    fine_resolution = int(resolution) if resolution is not None else 2 * REFERENCE_RESOLUTION[problem.dim] - 1
+    if fine_resolution < 3 or fine_resolution % 2 == 0:
+        raise ValueError(
+            f"dolfinx reference: resolution={resolution!r} must be odd and at least 3 (checked against (N + 1) / 2)"
+        )
+    fine_dt = float(dt) if dt is not None else REFERENCE_DT / 2
+    coarse_resolution = (fine_resolution + 1) // 2
+    key_text = "|".join([REFERENCE_VERSION, problem_fingerprint(problem), str(fine_resolution), str(degree),
+                         repr(fine_dt), repr(float(theta)), str(int(startup_steps))])
+    key = hashlib.sha256(key_text.encode()).hexdigest()[:20]
+    if cache and key in _reference_memory:
+        return _reference_memory[key]
+    stem = re.sub(r"[^\w.=,()-]+", "_", problem.name)
+    path = reference_cache_dir() / "dolfinx-reference" / f"{stem}-{key}.npz"
+    common = dict(lower=tuple(problem.domain.lower), resolution=fine_resolution, degree=int(degree), dt=fine_dt,
+                  theta=float(theta))
+    ref = None
+    if cache and path.exists():
+        try:
+            with np.load(path) as data:
+                ref = ReferenceField(times=data["times"], tables=data["tables"], h=tuple(data["h"]),
+                                     estimated_error=float(data["estimated_error"]),
+                                     estimated_errors=data["estimated_errors"], **common)
+        except Exception:  # a damaged cache file is recomputed
+            ref = None
+    if ref is None:
+        settings = dict(degree=int(degree), theta=float(theta), startup_steps=int(startup_steps))
+        fine, h_fine = _reference_run(problem, fine_resolution, dt=fine_dt, **settings)
+        coarse, _ = _reference_run(problem, coarse_resolution, dt=2 * fine_dt, **settings)
+        sub = (slice(None),) + (slice(None, None, 2),) * problem.dim
+        errors = np.abs(fine[sub] - coarse).reshape(coarse.shape[0], -1).max(axis=1)
+        times = np.asarray(problem.output_times, dtype=float)
+        ref = ReferenceField(times=times, tables=fine, h=h_fine, estimated_error=float(errors.max()),
+                             estimated_errors=errors, **common)
+        if cache and _mpi_rank() == 0:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+            np.savez_compressed(tmp, times=times, tables=fine, h=np.asarray(h_fine),
+                                estimated_error=ref.estimated_error, estimated_errors=errors)
+            os.replace(tmp, path)
+    if cache:
+        _reference_memory[key] = ref
+    return ref
+
+
+def _mpi_rank() -> int:
+    import dolfinx_solver  # noqa: F401
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.rank

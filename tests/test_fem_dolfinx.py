@@ -1,0 +1,421 @@
+"""fem-dolfinx: exactness, convergence orders, agreement with fem-skfem, Newton, MPI, reference.
+
+Kept small: the first run compiles a handful of forms with FFCx (seconds each, cached on
+disk afterwards); every problem here has a few hundred to a few thousand DOFs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dolfinx_solver")
+
+from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem  # noqa: E402
+from methods.fem_dolfinx import (  # noqa: E402
+    ConvergenceError,
+    FemDolfinx,
+    dolfinx_reference,
+    q2_grid_evaluate,
+    time_steps,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(problem: Problem, resolution: int, **params):
+    solver = FemDolfinx()
+    solver.setup(problem, resolution, **params)
+    return solver.solve()
+
+
+def sample_points(domain: Box, per_axis: int) -> np.ndarray:
+    """A tensor grid of points off the mesh nodes (offset 0.37 of a sample cell): for L2 sums."""
+    axes = [lo + (np.arange(per_axis) + 0.37) / per_axis * (up - lo) for lo, up in zip(domain.lower, domain.upper)]
+    return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
+
+
+def l2_error(problem: Problem, solution, t: float, per_axis: int) -> float:
+    """RMS error over ``sample_points``: the L2 norm of the error on the unit box up to quadrature."""
+    x = sample_points(problem.domain, per_axis)
+    return float(np.sqrt(np.mean((solution.evaluate(x, t) - problem.exact(x, t)) ** 2)))
+
+
+def orders(errors: list[float], hs: list[float]) -> np.ndarray:
+    return np.diff(np.log(errors)) / np.diff(np.log(hs))
+
+
+# -- problems with exact solutions ------------------------------------------------------------
+def polynomial_problem(dim: int, degree: int, k: float = 2.0, c: float = 3.0, dirichlet: bool = True) -> Problem:
+    """T = 1 + sum_d (d+1) x_d^degree + 3 t: linear in time, polynomial of ``degree`` in space.
+
+    Source c T_t - k Laplace T; Dirichlet (time-dependent) on the lower sides (or, with
+    ``dirichlet=False``, their exact outward flux), the exact outward flux k dT/dn on the
+    upper sides. The FE space of ``degree`` holds T at every time and both theta schemes are
+    exact for T linear in time, so the discrete solution is exact.
+    """
+    box = Box((0.0,) * dim, (1.0,) * dim)
+
+    def exact(x, t):
+        x = np.asarray(x, dtype=float).reshape(dim, -1)
+        return 1.0 + sum((d + 1) * x[d] ** degree for d in range(dim)) + 3.0 * t
+
+    laplace = sum((d + 1) * degree * (degree - 1) for d in range(dim))
+    boundary = {}
+    for d, (lower, upper) in enumerate((("left", "right"), ("bottom", "top"), ("back", "front"))[:dim]):
+        boundary[lower] = Dirichlet(exact) if dirichlet else Neumann(-k * (d + 1) * degree * 0.0 ** (degree - 1))
+        boundary[upper] = Neumann(k * (d + 1) * degree)  # k dT/dx_d at x_d = 1
+    return Problem(
+        name=f"poly{dim}d-p{degree}", domain=box, material=Material(k, c), boundary=boundary,
+        initial=lambda x, t: exact(x, 0.0), output_times=(0.05, 0.1), source=c * 3.0 - k * laplace, exact=exact,
+    )
+
+
+def sine_problem(dim: int, t_end: float = 0.1) -> Problem:
+    """T = exp(-dim pi^2 t) prod sin(pi x_d): the decaying first mode, zero Dirichlet data."""
+    box = Box((0.0,) * dim, (1.0,) * dim)
+
+    def exact(x, t):
+        x = np.asarray(x, dtype=float).reshape(dim, -1)
+        return np.exp(-dim * np.pi**2 * t) * np.prod(np.sin(np.pi * x), axis=0)
+
+    sides = box.sides
+    return Problem(
+        name=f"sine{dim}d", domain=box, material=Material(1.0, 1.0),
+        boundary={s: Dirichlet(0.0) for s in sides}, initial=lambda x, t: exact(x, 0.0),
+        output_times=(t_end,), exact=exact, probes={"centre": (0.5,) * dim},
+    )
+
+
+# -- basics -------------------------------------------------------------------------------------
+def test_time_steps_land_on_output_times():
+    steps = list(time_steps((0.05, 0.125), 0.02))
+    ends = [t for t, _, out in steps if out is not None]
+    # two output times, reached exactly (0.125 - 0.05 = 0.075 is not a multiple of 0.02)
+    assert ends == [0.05, 0.125]
+    assert sum(h for _, h, _ in steps) == pytest.approx(0.125, abs=1e-15)  # the steps tile [0, 0.125]
+    assert [h for _, h, _ in steps][-1] == pytest.approx(0.015, abs=1e-15)  # the last one is shortened
+
+
+def test_bad_parameters_are_one_clear_error():
+    with pytest.raises(ParameterError, match="theta"):
+        FemDolfinx.resolve({"theta": 2})
+    with pytest.raises(ParameterError, match="linear_solver"):
+        FemDolfinx.resolve({"linear_solver": "gmres"})
+    ok, reason = FemDolfinx().supports(sine_problem(1).with_(material=Material(lambda T: np.exp(T))))
+    assert not ok and "UFL" in reason  # np.exp cannot act on a UFL expression
+
+
+@pytest.mark.parametrize(
+    "dim, cell, degree, dirichlet",
+    [(1, "interval", 1, True), (1, "interval", 2, True), (2, "triangle", 1, True), (2, "quadrilateral", 2, True),
+     (2, "triangle", 2, True), (2, "quadrilateral", 1, False), (3, "hexahedron", 2, True), (3, "tetrahedron", 1, True)],
+)
+def test_polynomials_of_the_degree_are_exact(dim, cell, degree, dirichlet):
+    problem = polynomial_problem(dim, degree, dirichlet=dirichlet)
+    for theta in (1.0, 0.5):
+        sol = run(problem, 5, degree=degree, cell=cell, dt=0.01, theta=theta)
+        for t in problem.output_times:
+            err = np.max(np.abs(sol.at(t) - problem.exact(sol.points, t)))
+            # the exact solution lies in the discrete space for all times: only rounding is left
+            assert err < 1e-10, (theta, t, err)
+        x = sample_points(problem.domain, 7)
+        # evaluation by the FE basis reproduces the polynomial between the nodes too
+        assert np.max(np.abs(sol.evaluate(x, 0.1) - problem.exact(x, 0.1))) < 1e-10
+
+
+def time_dependent_problem(k: float = 2.0, c: float = 0.5, nonlinear: bool = False) -> Problem:
+    """T = (1 + x + 2y)(1 + t) + t x^2: quadratic in space, linear in time, with time-dependent
+    Dirichlet data (left, bottom), fluxes (right: k(1 + 3t), top: 2k(1 + t)) and source
+    c(1 + x + 2y + x^2) - 2kt. P2 holds T at every time, so both theta schemes are exact.
+    ``nonlinear`` writes the constant k as a callable k(T), which takes the Newton path."""
+
+    def exact(x, t):
+        x = np.asarray(x, dtype=float).reshape(2, -1)
+        return (1 + x[0] + 2 * x[1]) * (1 + t) + t * x[0] ** 2
+
+    def source(x, t):
+        x = np.asarray(x, dtype=float).reshape(2, -1)
+        return c * (1 + x[0] + 2 * x[1] + x[0] ** 2) - 2 * k * t
+
+    boundary = {"left": Dirichlet(exact), "bottom": Dirichlet(exact),
+                "right": Neumann(lambda x, t: np.full(np.shape(x)[-1], k * (1 + 3 * t))),
+                "top": Neumann(lambda x, t: np.full(np.shape(x)[-1], 2 * k * (1 + t)))}
+    conductivity = (lambda T: k + 0.0 * T) if nonlinear else k
+    return Problem(name="td2d", domain=Box((0.0, 0.0), (1.0, 1.0)), material=Material(conductivity, c),
+                   boundary=boundary, initial=lambda x, t: exact(x, 0.0), output_times=(0.03, 0.06),
+                   source=source, exact=exact)
+
+
+@pytest.mark.parametrize("cell, theta, nonlinear", [("quadrilateral", 1.0, False), ("triangle", 0.5, False),
+                                                    ("quadrilateral", 0.5, True)])
+def test_time_dependent_data_are_exact(cell, theta, nonlinear):
+    problem = time_dependent_problem(nonlinear=nonlinear)
+    sol = run(problem, 5, degree=2, cell=cell, theta=theta, dt=0.01)
+    for t in problem.output_times:
+        # loads and lifting renewed every step; T in the space and linear in t: rounding only
+        assert np.max(np.abs(sol.at(t) - problem.exact(sol.points, t))) < 1e-10
+
+
+def test_counters_and_points():
+    problem = polynomial_problem(2, 1)
+    sol = run(problem, 6, dt=0.025)
+    assert sol.points.shape == (2, 36) and sol.counters["dofs"] == 36  # P1: one DOF per vertex, no ghosts
+    assert sol.counters["steps"] == 4  # 0.05 / 0.025 + 0.05 / 0.025
+    assert sol.counters["cells"] == 25 and sol.counters["factorizations"] == 1  # one factorisation per dt
+
+
+# -- convergence orders --------------------------------------------------------------------------
+@pytest.mark.parametrize("degree, expected", [(1, 2.0), (2, 3.0)])
+def test_spatial_order_1d(degree, expected):
+    problem = sine_problem(1)
+    hs, errs = [], []
+    for n in (9, 17, 33):
+        sol = run(problem, n, degree=degree, theta=0.5, dt=2e-5 if degree == 2 else 1e-4)
+        hs.append(1.0 / (n - 1))
+        errs.append(l2_error(problem, sol, 0.1, 4001))
+    rates = orders(errs, hs)
+    # the L2 order of Lagrange P_k is k + 1; 0.1 allows the pre-asymptotic first pair
+    assert np.all(np.abs(rates - expected) < 0.1), rates
+
+
+@pytest.mark.parametrize("degree, expected", [(1, 2.0), (2, 3.0)])
+def test_spatial_order_2d_quadrilaterals(degree, expected):
+    problem = sine_problem(2, t_end=0.05)
+    hs, errs = [], []
+    for n in (5, 9, 17):
+        sol = run(problem, n, degree=degree, theta=0.5, dt=1e-4 if degree == 2 else 5e-4)
+        hs.append(1.0 / (n - 1))
+        errs.append(l2_error(problem, sol, 0.05, 120))
+    rates = orders(errs, hs)
+    # L2 order k + 1 of Q_k; coarse meshes, so 0.15 for the pre-asymptotic range
+    assert np.all(np.abs(rates - expected) < 0.15), rates
+
+
+@pytest.mark.parametrize("theta, expected", [(1.0, 1.0), (0.5, 2.0)])
+def test_time_order(theta, expected):
+    problem = sine_problem(1)
+    dts = [0.01, 0.005, 0.0025]
+    errs = []
+    for dt in dts:
+        sol = run(problem, 101, degree=2, theta=theta, dt=dt)
+        errs.append(abs(sol.evaluate(np.array([[0.5]]), 0.1)[0] - problem.exact(np.array([[0.5]]), 0.1)[0]))
+    rates = orders(errs, dts)
+    # backward Euler is first order, Crank-Nicolson second; P2 at 101 nodes keeps the space error ~1e-9
+    assert np.all(np.abs(rates - expected) < 0.1), rates
+
+
+def test_cg_matches_lu():
+    problem = polynomial_problem(2, 2).with_(output_times=(0.05,))
+    lu = run(problem, 9, degree=2, dt=0.01)
+    cg = run(problem, 9, degree=2, dt=0.01, linear_solver="cg", linear_tol=1e-13)
+    # CG to a relative residual of 1e-13 on a system of condition ~1e2: agreement to ~1e-11
+    assert np.max(np.abs(cg.values - lu.values)) < 1e-9
+
+
+# -- the same discrete system as fem-skfem ----------------------------------------------------------
+def _skfem_or_skip():
+    try:
+        from methods.fem_skfem import FemSkfem
+    except Exception as exc:  # not there yet, or broken
+        pytest.skip(f"methods.fem_skfem not importable: {exc}")
+    return FemSkfem
+
+
+def _mixed_problem(dim: int) -> Problem:
+    """Time-dependent Dirichlet data, a constant flux, a constant source: data both FEM solvers
+    represent exactly (the flux and the source are in the discrete space)."""
+    box = Box((0.0,) * dim, (1.0,) + (0.5,) * (dim - 1) if dim > 1 else (1.0,))
+
+    def g(x, t):
+        x = np.asarray(x, dtype=float).reshape(dim, -1)
+        return np.sin(3 * x[-1] + 1.0) * (1.0 + 5.0 * t) + x[0]
+
+    boundary = {"left": Dirichlet(g), "right": Neumann(-0.7)}
+    if dim == 2:
+        boundary["top"] = Dirichlet(g)
+    return Problem(name=f"mixed{dim}", domain=box, material=Material(1.3, 0.8), boundary=boundary,
+                   initial=lambda x, t: np.cos(np.asarray(x).reshape(dim, -1)[0]), output_times=(0.01, 0.025),
+                   source=2.0)
+
+
+@pytest.mark.parametrize(
+    "dim, cell, degree, theta",
+    [(1, "interval", 2, 0.5), (2, "quadrilateral", 1, 1.0), (2, "triangle", 2, 0.5), (2, "triangle", 1, 1.0)],
+)
+def test_same_values_as_fem_skfem(dim, cell, degree, theta):
+    FemSkfem = _skfem_or_skip()
+    problem = _mixed_problem(dim)
+    params = dict(degree=degree, cell=cell, theta=theta, dt=0.002)
+    ours = run(problem, 9, **params)
+    other = FemSkfem()
+    other.setup(problem, 9, **params)
+    theirs = other.solve()
+    # match the DOFs by their coordinates
+    key = lambda p: np.lexsort(np.round(p, 12)[::-1])  # noqa: E731
+    a, b = key(ours.points), key(theirs.points)
+    assert np.allclose(ours.points[:, a], theirs.points[:, b], atol=1e-12)  # the same nodes
+    # the same discrete system, solved by two LU factorisations: rounding only
+    assert np.max(np.abs(ours.values[:, a] - theirs.values[:, b])) < 1e-10
+
+
+@pytest.mark.parametrize("theta", [1.0, 0.5])
+def test_same_newton_solution_as_fem_skfem(theta):
+    """k = 1 + T + T^2 with P1: both quadratures integrate k(T_h) grad T_h . grad v exactly, so
+    the two solve the same nonlinear system, to the same Newton tolerance."""
+    FemSkfem = _skfem_or_skip()
+    problem = Problem(name="k=1+T+T^2", domain=Box((0.0,), (1.0,)), material=Material(lambda T: 1.0 + T + T**2),
+                      boundary={"left": Dirichlet(0.0), "right": Dirichlet(1.0)}, initial=0.0,
+                      output_times=(0.01, 0.05))
+    ours = run(problem, 21, theta=theta, dt=1e-3)
+    other = FemSkfem()
+    other.setup(problem, 21, theta=theta, dt=1e-3)
+    theirs = other.solve()
+    a, b = np.argsort(ours.points[0]), np.argsort(theirs.points[0])
+    # Newton updates below 1e-10 in both: the converged iterates agree far below that
+    assert np.max(np.abs(ours.values[:, a] - theirs.values[:, b])) < 1e-10
+    assert ours.counters["newton_iterations"] == theirs.counters["newton_iterations"]  # the same iterates
+
+
+# -- temperature-dependent conductivity ------------------------------------------------------------
+def kirchhoff_problem(t_end: float = 3.0) -> Problem:
+    """k = 1 + T, T(0) = 0, T(1) = 1: steady T + T^2/2 = 1.5 x, i.e. T = sqrt(1 + 3x) - 1."""
+    return Problem(
+        name="k=1+T", domain=Box((0.0,), (1.0,)), material=Material(lambda T: 1.0 + T),
+        boundary={"left": Dirichlet(0.0), "right": Dirichlet(1.0)}, initial=0.0, output_times=(0.05, t_end),
+        exact=None,
+    )
+
+
+def test_newton_converges_to_the_closed_form_steady_state():
+    problem = kirchhoff_problem()
+    sol = run(problem, 21, degree=2, dt=0.02)
+    x = np.linspace(0.0, 1.0, 201)[None]
+    steady = np.sqrt(1.0 + 3.0 * x[0]) - 1.0
+    # P2 at 21 nodes: the steady error is O(h^3) ~ 1e-6; t = 3 is steady to exp(-3 pi^2) ~ 1e-13
+    assert np.max(np.abs(sol.evaluate(x, 3.0) - steady)) < 1e-4
+    c = sol.counters
+    # Newton converges quadratically: a few iterations per step, at least one
+    assert c["steps"] <= c["newton_iterations"] <= 6 * c["steps"]
+
+
+@pytest.mark.parametrize("case", ["a", "b", "c"])
+def test_paper_nonlinear_cases_reach_the_closed_form_steady_state(case):
+    from comparison import get_problem
+
+    try:
+        problem = get_problem(f"nonlinear-1d-{case}")
+    except Exception as exc:
+        pytest.skip(f"cases.nonlinear not available: {exc}")
+    problem = problem.with_(output_times=(10.0,))  # steady to exp(-pi^2 k_min 10) < 1e-12
+    sol = run(problem, 161, dt=0.05)
+    steady = problem.info["steady"](sol.points)
+    # the issue's check: P1 at 161 nodes within 1e-4 of the closed form (O(h^2) ~ 4e-5 at worst)
+    assert np.max(np.abs(sol.at(10.0) - steady)) < 1e-4
+    assert sol.counters["newton_iterations"] >= sol.counters["steps"]  # every step ran (and converged) Newton
+
+
+def test_newton_step_that_does_not_converge_raises():
+    with pytest.raises(ConvergenceError, match="Newton did not converge"):
+        run(kirchhoff_problem(0.1), 11, dt=0.05, max_iterations=1)
+
+
+def test_linear_problem_through_newton_equals_the_linear_path():
+    """A k(T) that is a constant written as a callable takes the Newton path: same numbers."""
+    base = _mixed_problem(1)
+    nonlin = base.with_(material=Material(lambda T: 1.3 + 0.0 * T, base.material.heat_capacity))
+    a = run(base, 9, degree=2, theta=0.5, dt=0.002)
+    b = run(nonlin, 9, degree=2, theta=0.5, dt=0.002)
+    # Newton on a linear residual: one step to the LU solution, then the update is ~1e-16
+    assert np.max(np.abs(a.values - b.values)) < 1e-10
+    assert b.counters["newton_iterations"] <= 2 * b.counters["steps"]
+
+
+# -- MPI ---------------------------------------------------------------------------------------------
+MPI_SCRIPT = r"""
+import json, sys
+sys.path.insert(0, {repo!r}); sys.path.insert(0, {tests!r})
+from test_fem_dolfinx import mpi_cases
+from mpi4py import MPI
+out = {{"size": MPI.COMM_WORLD.size, "cases": mpi_cases()}}
+if MPI.COMM_WORLD.rank == 0:
+    print("RESULT" + json.dumps(out))
+"""
+
+
+def mpi_cases() -> list[dict]:
+    """A linear 2D case (P2 triangles, CN, time-dependent Dirichlet, flux, source) and the
+    nonlinear 1D case (Newton): probe values, gathered points and values."""
+    out = []
+    for problem, resolution, params in [
+        (_mixed_problem(2), 9, dict(degree=2, cell="triangle", theta=0.5, dt=0.002)),
+        (kirchhoff_problem(0.2), 21, dict(degree=2, theta=0.5, dt=0.01)),
+    ]:
+        sol = run(problem, resolution, **params)
+        x = sample_points(problem.domain, 6)
+        t = problem.output_times[-1]
+        out.append({"probe": sol.evaluate(x, t).tolist(), "points": sol.points.tolist(), "values": sol.values.tolist(),
+                    "newton_iterations": sol.counters["newton_iterations"]})
+    return out
+
+
+@pytest.mark.mpi
+def test_two_processes_give_the_serial_values():
+    mpiexec = Path(sys.executable).parent / "mpiexec"
+    if not mpiexec.exists():
+        pytest.skip("mpiexec not in the venv")
+    script = MPI_SCRIPT.format(repo=str(REPO), tests=str(REPO / "tests"))
+    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT"))
+    par = json.loads(line[len("RESULT"):])
+    assert par["size"] == 2
+    key = lambda p: np.lexsort(np.round(p, 12)[::-1])  # noqa: E731
+    for p, s in zip(par["cases"], mpi_cases()):
+        # a distributed mesh changes only the order of the floating-point sums
+        assert np.max(np.abs(np.array(p["probe"]) - np.array(s["probe"]))) < 1e-10
+        pts, vals = np.array(p["points"]), np.array(p["values"])
+        spts, svals = np.array(s["points"]), np.array(s["values"])
+        assert pts.shape == spts.shape  # owned DOFs gathered, no ghost twice
+        assert np.max(np.abs(vals[:, key(pts)] - svals[:, key(spts)])) < 1e-10
+        assert p["newton_iterations"] == s["newton_iterations"]  # Newton takes the same path
+
+
+# -- DOLFINx as the reference ------------------------------------------------------------------------
+def test_q2_grid_evaluation_is_the_p2_interpolant():
+    # a quadratic in each variable is reproduced exactly by tensor-product P2 on any grid
+    f = lambda x: 1 + x[0] - 2 * x[0] ** 2 + 3 * x[0] * x[1] ** 2  # noqa: E731
+    lower, h = (0.0, -1.0), (0.25, 0.5)
+    axes = [lower[d] + h[d] * np.arange(9 if d == 0 else 5) for d in range(2)]
+    X, Y = np.meshgrid(*axes, indexing="ij")
+    table = f(np.stack([X, Y]))
+    x = np.stack([np.linspace(0, 2, 13), np.linspace(-1, 1, 13) ** 3])
+    assert np.max(np.abs(q2_grid_evaluate(table, lower, h, x) - f(x))) < 1e-12  # exact up to rounding
+
+
+@pytest.mark.parametrize("dim, resolution, samples", [(1, 41, 501), (2, 17, 40)])
+def test_dolfinx_reference_estimates_its_error_and_caches(tmp_path, monkeypatch, dim, resolution, samples):
+    monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+    problem = sine_problem(dim)
+    ref = dolfinx_reference(problem, resolution=resolution, dt=1e-3)
+    x = sample_points(problem.domain, samples)
+    true_err = np.max(np.abs(ref(x, 0.1) - problem.exact(x, 0.1)))
+    # the estimate (difference to the twice coarser run) bounds the true error of the finer run
+    assert true_err <= ref.estimated_error < 1e-3
+    # and is not a wild overestimate: P2 + CN make the finer run 4-8 times more accurate
+    assert ref.estimated_error < 20 * true_err
+    assert ref.resolution == resolution and ref.dt == 1e-3 and "DOLFINx P2" in ref.description
+    files = list((tmp_path / "dolfinx-reference").glob("*.npz"))
+    assert len(files) == 1  # written once, to the cache directory
+    from methods import fem_dolfinx
+
+    fem_dolfinx._reference_memory.clear()
+    again = dolfinx_reference(problem, resolution=resolution, dt=1e-3)
+    assert np.array_equal(again(x, 0.1), ref(x, 0.1))  # read back from disk, bit for bit
