@@ -71,8 +71,23 @@ def steady_profile(x: npt.ArrayLike, beta: float, gamma: float, tol: float = 1e-
     return T
 
 
-def nonlinear_1d(beta: float = -1.0, gamma: float = 0.3, name: str | None = None) -> Problem:
-    """Eq. (26) with ``k(T) = 1 + beta T + gamma T^2``; k must stay positive on [0, 1]."""
+def _polynomial(beta: float, gamma: float) -> str:
+    """``1 - T + 0.3 T^2`` for (beta, gamma) = (-1, 0.3)."""
+    out = "1"
+    for c, term in ((beta, "T"), (gamma, "T^2")):
+        if c:
+            mag = "" if abs(c) == 1 else f"{abs(c):g} "
+            out += f" {'-' if c < 0 else '+'} {mag}{term}"
+    return out
+
+
+def nonlinear_1d(beta: float = -1.0, gamma: float = 0.3, name: str | None = None,
+                 reference: str = "dolfinx") -> Problem:
+    """Eq. (26) with ``k(T) = 1 + beta T + gamma T^2``; k must stay positive on [0, 1].
+
+    The transient is judged against ``reference``: ``"dolfinx"`` (a fine DOLFINx P2 run,
+    the default) or ``"mol"`` (the method of lines below).
+    """
     beta, gamma = float(beta), float(gamma)
     Ts = np.linspace(0.0, 1.0, 1001)
     kmin = float(np.min(1.0 + beta * Ts + gamma * Ts**2))
@@ -98,9 +113,9 @@ def nonlinear_1d(beta: float = -1.0, gamma: float = 0.3, name: str | None = None
         exact=None,
         probes={"x=0.25": (0.25,), "x=0.5": (0.5,), "x=0.75": (0.75,)},
         lines={"x": ((0.0,), (1.0,))},
-        reference="mol",
+        reference=reference,
         info={
-            "title": f"1D nonlinear conduction, k(T) = 1 + {beta:g} T + {gamma:g} T^2 (Jiang et al. 2011, case d)",
+            "title": f"1D nonlinear conduction, k(T) = {_polynomial(beta, gamma)} (Jiang et al. 2011, case d)",
             "equation": "T_t = (k(T) T_x)_x on [0, 1]; T(x,0) = 0, T(0,t) = 0, T(1,t) = 1",
             "coefficients": {"beta": beta, "gamma": gamma},
             "kirchhoff": lambda T: kirchhoff(T, beta, gamma),
@@ -244,6 +259,7 @@ class MolReference:
         self.times = np.asarray(times, dtype=float)
         self.values = np.asarray(values, dtype=float)
         self._splines: dict[int, CubicSpline] = {}
+        self.description = f"method-of-lines reference, {self.nodes.size} nodes, BDF (rtol 1e-10)"
 
     def __call__(self, x: npt.ArrayLike, t: float) -> FloatArray:
         x = np.asarray(x, dtype=float).reshape(1, -1)

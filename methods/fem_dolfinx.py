@@ -44,8 +44,12 @@ holds the owned DOFs of all ranks gathered in global DOF order, identical on eve
 :meth:`~comparison.Solution.evaluate` is a collective point evaluation whose result is returned
 on every rank.
 
-The reference ``"dolfinx"`` (:func:`dolfinx_reference`) is a fine P2 Crank-Nicolson run with its
-own error estimate from a twice coarser run, cached in memory and on disk.
+The reference ``"dolfinx"`` (:func:`dolfinx_reference`) is a fine P2 run with its own error
+estimate from a check run with half the points and half the steps, cached in memory and on disk.
+For k(T) it steps by variable-step BDF4 (:class:`_GradedBdf`, a separate code path: the solver
+``fem-dolfinx`` is unchanged) on steps graded geometrically from a tiny first step after the jump
+of the data at ``t = 0`` (:func:`graded_times`); for constant k by the solver's own
+Crank-Nicolson with a uniform step.
 """
 
 from __future__ import annotations
@@ -768,12 +772,157 @@ class FemDolfinx(Solver):
         )
 
 
+# -- graded variable-step BDF for the reference ------------------------------------------------
+def graded_times(output_times: tuple[float, ...], ratio: float, first_step: float) -> FloatArray:
+    """Step ends graded geometrically from ``t = 0``: the step size follows :math:`h(t) = h_0 + r t`.
+
+    With the step density :math:`1/h(t)` the step counter is
+    :math:`\\sigma(t) = \\int_0^t ds/h(s) = \\ln(1 + r t/h_0)/r`; each output interval
+    :math:`[t_a, t_b]` gets an even number :math:`n \\ge \\sigma(t_b) - \\sigma(t_a)` of steps, uniform
+    in :math:`\\sigma`, :math:`t_j = \\sigma^{-1}(\\sigma_a + j(\\sigma_b - \\sigma_a)/n)` with
+    :math:`\\sigma^{-1}(s) = h_0(e^{rs} - 1)/r`. So the steps start at about ``first_step`` after the
+    jump at ``t = 0``, grow by the factor :math:`e^{r\\,\\Delta\\sigma} \\le e^r \\approx 1 + r` per step
+    (:math:`\\Delta\\sigma \\le 1`: the counts are rounded up), land on every output time, and
+    every other step end (``times[1::2]``) is the same grading with twice the steps: the check run.
+    Returns the step ends, ``t = 0`` excluded.
+    """
+    r, h0 = float(ratio), float(first_step)
+    if not r > 0 or not h0 > 0:
+        raise ValueError(f"graded steps need ratio > 0 and first_step > 0, got ratio={ratio!r}, first_step={first_step!r}")
+    sigma = lambda t: np.log1p(r * np.asarray(t, dtype=float) / h0) / r  # noqa: E731
+    ends, t_a = [], 0.0
+    for t_b in output_times:
+        s_a, s_b = float(sigma(t_a)), float(sigma(t_b))
+        n = 2 * max(1, math.ceil((s_b - s_a) / 2 - 1e-9))
+        s = s_a + (s_b - s_a) * np.arange(1, n + 1) / n
+        t = h0 * np.expm1(r * s) / r
+        t[-1] = t_b
+        ends.append(t)
+        t_a = t_b
+    return np.concatenate(ends)
+
+
+def bdf_coefficients(times: FloatArray) -> FloatArray:
+    """Variable-step BDF weights: :math:`\\dot T(t_0) \\approx \\sum_j \\alpha_j T(t_j)` for ``times`` ``t_0 > t_1 > ...``.
+
+    :math:`\\alpha_j = \\ell_j'(t_0)`, the derivatives of the Lagrange basis on the ``q + 1`` points
+    (Hairer, Norsett & Wanner, *Solving ODEs I*, III.5): :math:`\\alpha_0 = \\sum_{m>0} 1/(t_0 - t_m)`
+    and, for :math:`j > 0`, :math:`\\alpha_j = \\prod_{m \\ne 0, j}(t_0 - t_m) / \\prod_{m \\ne j}(t_j - t_m)`.
+    Exact for polynomials of degree ``q``: the BDF of order ``q``.
+    """
+    t = np.asarray(times, dtype=float)
+    q = t.size - 1
+    alpha = np.empty(q + 1)
+    alpha[0] = np.sum(1.0 / (t[0] - t[1:]))
+    for j in range(1, q + 1):
+        others = np.delete(np.arange(q + 1), [0, j])
+        alpha[j] = np.prod(t[0] - t[others]) / np.prod(t[j] - np.delete(t, j))
+    return alpha
+
+
+def extrapolate(times: FloatArray, states: list[FloatArray], t: float) -> FloatArray:
+    """The polynomial through ``(times[i], states[i])`` at ``t``: the Newton predictor."""
+    w = np.array([np.prod([(t - times[m]) / (times[j] - times[m]) for m in range(len(times)) if m != j])
+                  for j in range(len(times))])
+    return np.tensordot(w, np.asarray(states), axes=1)
+
+
+class _GradedBdf(FemDolfinx):
+    """``fem-dolfinx``'s mesh, space, data and Newton solver with variable-step BDF on given step ends.
+
+    Only for :func:`dolfinx_reference`; not registered. The residual of a step to :math:`t_{n+1}` is
+
+    .. math:: R(T; v) = \\int c\\,\\Big(\\sum_{j=0}^{q}\\alpha_j T^{n+1-j}\\Big) v
+              + \\int k(T)\\nabla T\\cdot\\nabla v - L^{n+1}(v), \\qquad T^{n+1} = T,
+
+    with :func:`bdf_coefficients` on the last ``q + 1`` step ends; the order rises from 1 (backward
+    Euler: L-stable right after the jump at ``t = 0``) by one per step up to ``order``. Every
+    step, linear problems included, is a Newton solve (PETSc SNES) started from the extrapolated
+    history. The solver ``fem-dolfinx`` itself is unchanged.
+    """
+
+    MAX_ORDER = 5
+
+    def setup(self, problem: Problem, resolution: int, order: int = 3, **params: Any) -> None:
+        if not 1 <= int(order) <= self.MAX_ORDER:
+            raise ValueError(f"BDF order={order!r} must be 1..{self.MAX_ORDER}")
+        self.order = int(order)
+        super().setup(problem, resolution, **params)
+
+    def _compile_linear(self) -> Any:  # every problem takes the Newton path here
+        return self._compile_nonlinear()
+
+    def _compile_nonlinear(self) -> Any:
+        import ufl
+        from dolfinx import fem
+        from petsc4py import PETSc
+
+        msh, V, dx = self.msh, self.V, self.dx
+        v = ufl.TestFunction(V)
+        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
+        conductivity = self.problem.material.conductivity
+        k = conductivity if callable(conductivity) else (lambda T: fem.Constant(msh, PETSc.ScalarType(conductivity)))
+        self.alpha = [fem.Constant(msh, PETSc.ScalarType(0.0)) for _ in range(self.order + 1)]
+        self.history = [fem.Function(V, name=f"T_{j}") for j in range(1, self.order + 1)]
+        u = self.u
+        rate = self.alpha[0] * u + sum(a * w for a, w in zip(self.alpha[1:], self.history))
+        R = c * rate * v * dx + k(u) * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx
+        if self.has_load:
+            R = R - self._load(self.f_new, self.q_new, v)
+        fem.form(R)
+        fem.form(ufl.derivative(R, u))
+        return R
+
+    def solve_at(self, ends: FloatArray) -> tuple[FloatArray, dict[str, int]]:
+        """March through the step ends ``ends``; the owned DOF values at the output times and counters."""
+        problem = self.problem
+        out_index = {float(t): i for i, t in enumerate(problem.output_times)}
+        self.u.x.array[:] = problem.initial_values(self.x_local)
+        times, states = [0.0], [self.u.x.array.copy()]
+        values = np.empty((len(problem.output_times), self.n_dofs))
+        iterations = 0
+        for n, t in enumerate(np.asarray(ends, dtype=float)):
+            q = min(self.order, n + 1)
+            past = np.array(times[-q:][::-1])
+            alpha = bdf_coefficients(np.concatenate(([t], past)))
+            for j, a in enumerate(self.alpha):
+                a.value = alpha[j] if j <= q else 0.0
+            for j, w in enumerate(self.history):
+                w.x.array[:] = states[-1 - j] if j < q else 0.0
+            if self.has_load:
+                self._set_loads(float(t), self.f_new, self.q_new)
+            self.u.x.array[:] = extrapolate(past, states[-q:][::-1], t) if n > 0 else states[-1]
+            if self.bcs:
+                self._set_dirichlet(float(t))
+                self.u.x.array[self.dirichlet_dofs] = self.g.x.array[self.dirichlet_dofs]
+            self.newton.solve()
+            snes = self.newton.solver
+            reason, its = snes.getConvergedReason(), snes.getIterationNumber()
+            if reason <= 0:
+                raise ConvergenceError(f"dolfinx reference: Newton did not converge in the BDF{q} step to t={t:g} "
+                                       f"(step {t - past[0]:g}) after {its} iterations (SNES reason {reason})")
+            iterations += its
+            times.append(float(t))
+            states.append(self.u.x.array.copy())
+            del times[: -self.order], states[: -self.order]
+            i = out_index.get(float(t))
+            if i is not None:
+                values[i] = self._gather(self.u.x.array[: self.n_owned])
+        counters = {"steps": len(ends), "dofs": int(self.n_dofs), "newton_iterations": iterations}
+        return values, counters
+
+
 # -- DOLFINx as the reference ----------------------------------------------------------------------
 #: Bump when the reference computation changes, so that cached references are recomputed.
-REFERENCE_VERSION = "1"
+REFERENCE_VERSION = "3"
 #: Default reference resolution (points along the shortest edge) per dimension, before the refinement.
 REFERENCE_RESOLUTION: dict[int, int] = {1: 401, 2: 81, 3: 21}
 REFERENCE_DT = 1e-4
+#: Graded stepping (nonlinear problems): BDF order, growth of the step per step, first step / h^2.
+REFERENCE_BDF_ORDER = 4
+REFERENCE_RATIO = 0.0125
+REFERENCE_FIRST_STEP_FACTOR = 1e-3
+STEPPINGS = ("auto", "graded", "uniform")
 _reference_memory: dict[str, ReferenceField] = {}
 
 
@@ -794,11 +943,16 @@ class ReferenceField:
     Attributes
     ----------
     resolution, degree, dt, theta
-        The settings of the run that gives the values.
+        The settings of the run that gives the values (``dt`` is the largest step; ``theta``
+        is NaN for graded BDF stepping).
+    stepping, bdf_order, ratio, first_step, steps
+        ``"uniform"`` (theta scheme with step ``dt``) or ``"graded"`` (variable-step BDF of
+        ``bdf_order`` on :func:`graded_times` with ``ratio`` and ``first_step``); ``steps`` taken.
     estimated_error
-        Max-norm difference, over the output times and the nodes of the coarser run, between
-        this run and one with ``(resolution + 1) / 2`` points and twice the step: a
-        conservative estimate of the error of this field (that of the coarser run).
+        Max-norm difference, over the output times and the nodes of this run (:func:`_difference`),
+        between this run and the check run with ``(resolution + 1) / 2`` points and half the steps
+        (twice ``dt``, or every other graded step end): a conservative estimate of the error
+        of this field (it is about that of the check run).
     estimated_errors
         The same per output time.
     """
@@ -813,12 +967,23 @@ class ReferenceField:
     theta: float
     estimated_error: float
     estimated_errors: FloatArray = field(default_factory=lambda: np.zeros(0))
+    stepping: str = "uniform"
+    bdf_order: int = 0
+    ratio: float = 0.0
+    first_step: float = 0.0
+    steps: int = 0
 
     @property
     def description(self) -> str:
-        scheme = "Crank-Nicolson" if self.theta == 0.5 else f"theta={self.theta:g}"
-        return (f"DOLFINx P{self.degree} reference (N={self.resolution}, dt={self.dt:g}, {scheme}; "
-                f"estimated error {self.estimated_error:.2g})")
+        nodes = "x".join(str((n - 1) // self.degree + 1) for n in self.tables.shape[1:])
+        if self.stepping == "graded":
+            dt = (f"graded dt (BDF{self.bdf_order}, {self.first_step:.2g} after t = 0 growing by "
+                  f"{100 * self.ratio:.3g}% a step to {self.dt:.2g}, {self.steps} steps)")
+        else:
+            scheme = "Crank-Nicolson" if self.theta == 0.5 else f"theta={self.theta:g}"
+            dt = f"dt={self.dt:g}, {scheme}"
+        return (f"DOLFINx P{self.degree} reference, {nodes} nodes, {dt}, "
+                f"estimated error {self.estimated_error:.2g}")
 
     def __call__(self, x: npt.ArrayLike, t: float) -> FloatArray:
         x = np.asarray(x, dtype=float).reshape(len(self.lower), -1)
@@ -848,25 +1013,56 @@ def q_grid_evaluate(
     return RegularGridInterpolator(axes, table)(np.clip(x, lo, up).T)
 
 
-def _grid_table(solution: Solution, domain: Box, resolution: int, degree: int) -> tuple[FloatArray, tuple[float, ...]]:
-    """The Solution's nodal values on the structured node grid: ``(tables (m, *shape), node spacing)``."""
+def _grid_table(
+    points: FloatArray, values: FloatArray, domain: Box, resolution: int, degree: int
+) -> tuple[FloatArray, tuple[float, ...]]:
+    """Nodal ``values`` (m, DOFs) at ``points`` on the structured node grid: ``(tables (m, *shape), spacing)``."""
     cells = [s - 1 for s in domain.grid_shape(resolution)]
     spacing = tuple(length / (n * degree) for length, n in zip(domain.lengths, cells))
     shape = tuple(n * degree + 1 for n in cells)
-    idx = tuple(np.rint((solution.points[d] - domain.lower[d]) / spacing[d]).astype(np.intp) for d in range(domain.dim))
+    idx = tuple(np.rint((points[d] - domain.lower[d]) / spacing[d]).astype(np.intp) for d in range(domain.dim))
     flat = np.ravel_multi_index(idx, shape)
     if np.unique(flat).size != int(np.prod(shape)) or flat.size != int(np.prod(shape)):
         raise RuntimeError("the reference DOFs do not fill the structured node grid")
-    tables = np.empty((solution.values.shape[0], int(np.prod(shape))))
-    tables[:, flat] = solution.values
+    tables = np.empty((values.shape[0], int(np.prod(shape))))
+    tables[:, flat] = values
     return tables.reshape((-1, *shape)), spacing
+
+
+def _difference(
+    fine: FloatArray, h_fine: tuple[float, ...], coarse: FloatArray, lower: tuple[float, ...], degree: int
+) -> FloatArray:
+    """Max-norm difference per output time of two grid fields, at the nodes of the finer one.
+
+    The coarser field (twice the node spacing) is evaluated by :func:`q_grid_evaluate` at every
+    node of the finer one: its nodes, and in between them where its interpolation error is
+    largest (for P2 a quarter and three quarters into each cell), so that the nodal
+    superconvergence of Lagrange elements does not hide the error between the nodes.
+    """
+    axes = [lo + hd * np.arange(n) for lo, hd, n in zip(lower, h_fine, fine.shape[1:])]
+    x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
+    h_coarse = tuple(2.0 * hd for hd in h_fine)
+    return np.array([np.max(np.abs(f.ravel() - q_grid_evaluate(c, lower, h_coarse, x, degree)))
+                     for f, c in zip(fine, coarse)])
 
 
 def _reference_run(problem: Problem, resolution: int, **params: Any) -> tuple[FloatArray, tuple[float, ...]]:
     """Run :class:`FemDolfinx` (default cells) and return its values on the structured node grid."""
     solver = FemDolfinx()
     solver.setup(problem, resolution, cell="auto", **params)
-    return _grid_table(solver.solve(), problem.domain, resolution, params.get("degree", 1))
+    sol = solver.solve()
+    return _grid_table(sol.points, sol.values, problem.domain, resolution, params.get("degree", 1))
+
+
+def _graded_run(
+    problem: Problem, resolution: int, ends: FloatArray, order: int, degree: int
+) -> tuple[FloatArray, tuple[float, ...]]:
+    """Run :class:`_GradedBdf` on the step ends ``ends``; its values on the structured node grid."""
+    solver = _GradedBdf()
+    solver.setup(problem, resolution, order=order, cell="auto", degree=degree)
+    values, _ = solver.solve_at(ends)
+    points = solver._gather(solver.x_local[:, : solver.n_owned])
+    return _grid_table(points, values, problem.domain, resolution, degree)
 
 
 @register_reference("dolfinx")
@@ -877,41 +1073,73 @@ def dolfinx_reference(
     dt: float | None = None,
     theta: float = 0.5,
     startup_steps: int = 2,
+    stepping: str = "auto",
+    order: int = REFERENCE_BDF_ORDER,
+    ratio: float = REFERENCE_RATIO,
+    first_step: float | None = None,
     cache: bool = True,
 ) -> ReferenceField:
     """A fine DOLFINx run of ``problem`` as a reference field, with its own error estimate.
 
-    Two runs, Lagrange ``degree`` (P2) on interval / quadrilateral / hexahedron cells with
-    Crank-Nicolson (``theta = 0.5``, Rannacher start-up of ``startup_steps`` steps): one with
-    ``(resolution + 1) / 2`` points and step ``2 dt``, one with ``resolution`` points and step
-    ``dt``. The field is the finer run; ``estimated_error`` is the max difference of the two at
-    the coarser run's nodes over all output times. With the P2 error ``O(h^3)`` and the
-    Crank-Nicolson error ``O(dt^2)`` the finer run is 4-8 times more accurate than that, so
-    the estimate is conservative.
+    Two runs of Lagrange ``degree`` (P2) on interval / quadrilateral / hexahedron cells: the
+    field is the run with ``resolution`` points, the check run has ``(resolution + 1) / 2`` points
+    and half the steps; ``estimated_error`` is their max difference at the field's nodes (the
+    check run evaluated between its own nodes too, :func:`_difference`) over all output times:
+    about the error of the check run, so conservative for the field (P2 in space, order >= 2 in
+    time: 4-16 times smaller).
+
+    ``stepping``:
+
+    * ``"graded"`` (``"auto"`` for k(T)): variable-step BDF of ``order`` (:class:`_GradedBdf`,
+      backward Euler first, one order more per step) on :func:`graded_times`: the first step
+      ``first_step`` (default :data:`REFERENCE_FIRST_STEP_FACTOR` * (node spacing)^2, far below
+      the time scale of the finest mode, so the jump of the data at ``t = 0`` is resolved), then
+      steps growing by the factor ``1 + ratio``, :math:`h \\approx h_0 + r\\,t`, so that every
+      step has the same relative accuracy; the check run takes every other step end. Every step
+      is a Newton solve.
+    * ``"uniform"`` (``"auto"`` for constant k): the theta scheme of ``fem-dolfinx``
+      (``theta`` 0.5 Crank-Nicolson, Rannacher start-up of ``startup_steps`` steps) with step
+      ``dt`` (default :data:`REFERENCE_DT` / 2), the check run with ``2 dt``; one factorisation.
 
     Defaults: ``resolution`` = 2 * :data:`REFERENCE_RESOLUTION` - 1 (801 points in 1D, 161 in 2D,
-    41 in 3D), ``dt`` = :data:`REFERENCE_DT` / 2. The result is cached in memory and as ``.npz``
-    under :func:`reference_cache_dir` (written by MPI rank 0), keyed by the problem's fingerprint
-    (callables by source and closure values) and these settings.
+    41 in 3D). The result is cached in memory and as ``.npz`` under :func:`reference_cache_dir`
+    (written by MPI rank 0), keyed by the problem's fingerprint (callables by source and closure
+    values) and these settings.
     """
     from comparison.harness import problem_fingerprint
 
+    if stepping not in STEPPINGS:
+        raise ValueError(f"dolfinx reference: stepping={stepping!r} is not one of {', '.join(STEPPINGS)}")
+    graded = stepping == "graded" or (stepping == "auto" and not problem.is_linear)
     fine_resolution = int(resolution) if resolution is not None else 2 * REFERENCE_RESOLUTION[problem.dim] - 1
     if fine_resolution < 3 or fine_resolution % 2 == 0:
         raise ValueError(
             f"dolfinx reference: resolution={resolution!r} must be odd and at least 3 (checked against (N + 1) / 2)"
         )
-    fine_dt = float(dt) if dt is not None else REFERENCE_DT / 2
     coarse_resolution = (fine_resolution + 1) // 2
-    key_text = "|".join([REFERENCE_VERSION, problem_fingerprint(problem), str(fine_resolution), str(degree),
-                         repr(fine_dt), repr(float(theta)), str(int(startup_steps))])
+    if graded:
+        spacing = min(problem.domain.lengths) / (fine_resolution - 1)
+        h0 = float(first_step) if first_step is not None else REFERENCE_FIRST_STEP_FACTOR * spacing**2
+        ends = graded_times(tuple(problem.output_times), float(ratio), h0)
+        fine_dt = float(np.max(np.diff(np.concatenate(([0.0], ends)))))
+        settings = ["graded", str(int(order)), repr(float(ratio)), repr(h0)]
+    else:
+        fine_dt = float(dt) if dt is not None else REFERENCE_DT / 2
+        settings = ["uniform", repr(fine_dt), repr(float(theta)), str(int(startup_steps))]
+    key_text = "|".join([REFERENCE_VERSION, problem_fingerprint(problem), str(fine_resolution), str(degree), *settings])
     key = hashlib.sha256(key_text.encode()).hexdigest()[:20]
     if cache and key in _reference_memory:
         return _reference_memory[key]
     stem = re.sub(r"[^\w.=,()-]+", "_", problem.name)
     path = reference_cache_dir() / "dolfinx-reference" / f"{stem}-{key}.npz"
-    common = dict(lower=tuple(problem.domain.lower), resolution=fine_resolution, degree=int(degree), dt=fine_dt,
-                  theta=float(theta))
+    common: dict[str, Any] = dict(lower=tuple(problem.domain.lower), resolution=fine_resolution, degree=int(degree),
+                                  dt=fine_dt)
+    if graded:
+        common.update(theta=math.nan, stepping="graded", bdf_order=int(order), ratio=float(ratio), first_step=h0,
+                      steps=int(ends.size))
+    else:
+        steps = sum(1 for _ in rannacher_steps(time_steps(tuple(problem.output_times), fine_dt), int(startup_steps)))
+        common.update(theta=float(theta), steps=steps)
     ref = None
     if cache and path.exists():
         try:
@@ -922,11 +1150,14 @@ def dolfinx_reference(
         except Exception:  # a damaged cache file is recomputed
             ref = None
     if ref is None:
-        settings = dict(degree=int(degree), theta=float(theta), startup_steps=int(startup_steps))
-        fine, h_fine = _reference_run(problem, fine_resolution, dt=fine_dt, **settings)
-        coarse, _ = _reference_run(problem, coarse_resolution, dt=2 * fine_dt, **settings)
-        sub = (slice(None),) + (slice(None, None, 2),) * problem.dim
-        errors = np.abs(fine[sub] - coarse).reshape(coarse.shape[0], -1).max(axis=1)
+        if graded:
+            fine, h_fine = _graded_run(problem, fine_resolution, ends, int(order), int(degree))
+            coarse, _ = _graded_run(problem, coarse_resolution, ends[1::2], int(order), int(degree))
+        else:
+            run = dict(degree=int(degree), theta=float(theta), startup_steps=int(startup_steps))
+            fine, h_fine = _reference_run(problem, fine_resolution, dt=fine_dt, **run)
+            coarse, _ = _reference_run(problem, coarse_resolution, dt=2 * fine_dt, **run)
+        errors = _difference(fine, h_fine, coarse, tuple(problem.domain.lower), int(degree))
         times = np.asarray(problem.output_times, dtype=float)
         ref = ReferenceField(times=times, tables=fine, h=h_fine, estimated_error=float(errors.max()),
                              estimated_errors=errors, **common)

@@ -277,7 +277,7 @@ def test_nonlinear_steady_closed_form(letter):
     assert T[0] == 0.0 and abs(T[-1] - 1.0) < 1e-15
     dk = problem.material.dk(np.array([0.3]))[0]
     assert abs(dk - (beta + 2 * gamma * 0.3)) < 1e-15
-    assert problem.exact is None and problem.reference == "mol"
+    assert problem.exact is None and problem.reference == "dolfinx"
 
 
 def test_nonlinear_factory_rejects_negative_conductivity():

@@ -21,7 +21,10 @@ from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Proble
 from methods.fem_dolfinx import (  # noqa: E402
     ConvergenceError,
     FemDolfinx,
+    _GradedBdf,
+    bdf_coefficients,
     dolfinx_reference,
+    graded_times,
     q2_grid_evaluate,
     time_steps,
 )
@@ -419,3 +422,92 @@ def test_dolfinx_reference_estimates_its_error_and_caches(tmp_path, monkeypatch,
     fem_dolfinx._reference_memory.clear()
     again = dolfinx_reference(problem, resolution=resolution, dt=1e-3)
     assert np.array_equal(again(x, 0.1), ref(x, 0.1))  # read back from disk, bit for bit
+
+
+# -- graded BDF stepping for nonlinear references ------------------------------------------------------
+def test_graded_times_grow_geometrically_and_land_on_output_times():
+    outputs, ratio, h0 = (0.01, 0.05, 2.0), 0.05, 1e-9
+    ends = graded_times(outputs, ratio, h0)
+    steps = np.diff(np.concatenate(([0.0], ends)))
+    assert np.all(steps > 0)  # increasing step ends
+    assert set(outputs) <= set(ends.tolist()) and ends[-1] == 2.0  # every output time is a step end, exactly
+    assert set(outputs) <= set(ends[1::2].tolist())  # an even number of steps per interval: the check run lands too
+    assert steps[0] == pytest.approx(h0, rel=0.05)  # the first step is h0 (up to the rounding of the step count)
+    growth = steps[1:] / steps[:-1]
+    first = np.flatnonzero(np.isin(ends, outputs))[:-1]  # growth[k]: into the first step after an output time
+    inside = np.delete(growth, first)
+    # h(t) = h0 + r t, uniform in the step counter sigma with dsigma <= 1 (the count is rounded up): growth
+    # e^{r dsigma} <= e^r ~ 1 + r per step, and at least e^{r(1 - 2/n)} in an interval of n >= 30 steps
+    assert np.all(inside <= np.exp(ratio) + 1e-12) and np.all(inside >= np.exp(ratio * (1 - 2 / 30)))
+    # where the interval changes, the step changes also by the ratio of the dsigmas, 1 +- 2/n
+    n_min = np.min(np.diff(np.concatenate(([-1], np.flatnonzero(np.isin(ends, outputs))))))
+    assert np.all(np.abs(np.log(growth[first])) <= ratio + np.log1p(2 / n_min))
+    # the step count is the integral of 1/h(t) = ln(1 + r T/h0)/r, rounded up to even per interval
+    assert abs(ends.size - np.log1p(ratio * 2.0 / h0) / ratio) <= 2 * len(outputs)
+
+
+def test_bdf_coefficients_differentiate_polynomials_of_their_order_exactly():
+    rng = np.random.default_rng(1)
+    for q in (1, 2, 3, 4, 5):
+        t = np.cumsum(rng.uniform(0.5, 1.5, q + 1))[::-1]  # t_0 > t_1 > ... with uneven steps
+        alpha = bdf_coefficients(t)
+        for m in range(q + 1):
+            # d/dt t^m at t_0 from the q+1 values: exact for m <= q, up to rounding
+            assert np.dot(alpha, t**m) == pytest.approx(m * t[0] ** (m - 1) if m else 0.0, abs=1e-10 * t[0] ** m)
+
+
+@pytest.mark.parametrize("order", [2, 3, 4])
+def test_graded_bdf_reaches_its_order_in_time(order):
+    problem = sine_problem(1)
+    errs = []
+    ratios = [0.05, 0.025]
+    for ratio in ratios:
+        s = _GradedBdf()
+        s.setup(problem, 161, order=order, degree=2)
+        values, counters = s.solve_at(graded_times(problem.output_times, ratio, 1e-6))
+        assert counters["newton_iterations"] >= counters["steps"]  # a Newton solve in every step
+        errs.append(np.max(np.abs(values[-1] - problem.exact(s.x_local[:, : s.n_owned], 0.1))))
+    rate = np.log(errs[0] / errs[1]) / np.log(ratios[0] / ratios[1])
+    # BDF_q is of order q in the step; the constant depends on the step ratio e^r too, which costs
+    # O(r) of the rate (measured 1.95, 2.90, 3.82); the P2 space error at 161 nodes is ~1e-10
+    assert abs(rate - order) < 0.2, (errs, rate)
+
+
+def test_nonlinear_reference_is_fast_accurate_and_agrees_with_mol(tmp_path, monkeypatch):
+    from comparison import get_problem, get_reference
+    from methods import fem_dolfinx
+
+    try:
+        problem = get_problem("nonlinear-1d-a")
+    except Exception as exc:
+        pytest.skip(f"cases.nonlinear not available: {exc}")
+    monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+    ref = dolfinx_reference(problem)  # the defaults: 801 points, graded BDF4, every other step in the check run
+    assert ref.stepping == "graded" and "graded dt" in ref.description and "801 nodes" in ref.description
+    assert ref.estimated_error < 1e-6  # the target: 100 times below the errors of the methods it judges
+    x = sample_points(problem.domain, 997)
+    # the MOL reference (2001 nodes, 2nd order) with its error estimated the same way, from the twice coarser MOL
+    mol, mol_coarse = get_reference("mol")(problem), get_reference("mol")(problem, n=1001)
+    for i, t in enumerate(problem.output_times):
+        mol_error = np.max(np.abs(mol(x, t) - mol_coarse(x, t)))
+        diff = np.max(np.abs(ref(x, t) - mol(x, t)))
+        # two independent discretisations agree within the sum of their own error estimates
+        assert diff <= ref.estimated_errors[i] + mol_error, (t, diff, ref.estimated_errors[i], mol_error)
+    steady = problem.info["steady"](x)
+    # t = 2 is steady to ~exp(-2 pi^2 k_min) ~ 1e-6 (k >= 0.3), and the reference is 1e-7 accurate
+    assert np.max(np.abs(ref(x, 2.0) - steady)) < 1e-5
+    fem_dolfinx._reference_memory.clear()
+    again = dolfinx_reference(problem)
+    assert again is not ref and np.array_equal(again.tables, ref.tables)  # read back from the disk cache
+    assert again.description == ref.description  # the settings are part of the key, not lost on reload
+
+
+def test_graded_reference_estimate_sees_the_error_between_the_nodes():
+    problem = sine_problem(1)
+    ref = dolfinx_reference(problem, resolution=41, stepping="graded", ratio=0.05, cache=False)
+    x = sample_points(problem.domain, 501)
+    true_err = np.max(np.abs(ref(x, 0.1) - problem.exact(x, 0.1)))
+    # P2 is superconvergent at the nodes: the estimate compares the check run between its nodes too,
+    # so it bounds the field's max error (space-dominated here) and by about 2^3 = 8, not 20 times more
+    assert true_err <= ref.estimated_error < 20 * true_err
+    assert ref.stepping == "graded" and "BDF4" in ref.description
