@@ -1,0 +1,13 @@
+"""What the particle methods share (spec sections 2 and 3 of the paper's method spec).
+
+- :mod:`.kernels`: smoothing kernels (cubic spline, quintic spline, Wendland C2, Gaussian)
+  with value, first and second radial derivative, normalised in 1D, 2D and 3D.
+- :mod:`.particleset`: regular and irregular particle sets on any Box, with volumes and
+  local spacings.
+- :mod:`.neighbours`: cKDTree neighbour pairs with per-pair smoothing lengths.
+- :mod:`.operators`: sparse gradient and Laplacian operators (FO-SSPH corrected gradient,
+  plain SPH, Brookshaw, CSPM, MSPH).
+- :mod:`.integrators`: explicit Euler, RK4, theta and exponential time stepping.
+- :mod:`.solvers`: the registered solvers ``fo-ssph``, ``sph``, ``sph-brookshaw``, ``cspm``,
+  ``msph``.
+"""

@@ -1,0 +1,344 @@
+"""Particle operators as sparse matrices, built once from the neighbour pairs.
+
+Notation: :math:`V_j` particle volumes, :math:`\\mathbf x_{ij} = \\mathbf x_i - \\mathbf x_j`,
+:math:`\\mathbf s_{ij} = \\mathbf x_j - \\mathbf x_i`, :math:`W_{ij} = W(r_{ij}, h_{ij})`,
+:math:`\\nabla_i W_{ij} = (W'/r)\\,\\mathbf x_{ij}`. All functions are pure; batched small
+solves use numpy on stacked ``(n, m, m)`` arrays (no loops over particles).
+
+Neumann data enter the Laplacian-form operators (CSPM, MSPH) through a known normal
+derivative :math:`g_a = \\partial_a T` on the particles of a side with normal axis ``a``:
+the operator row becomes ``L_i T + sum_a c_{a,i} g_{a,i}``, and
+:class:`LaplacianForm` carries the coefficients ``c``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy import sparse
+
+from .kernels import Kernel
+from .neighbours import Pairs
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+def _at_j(volume: FloatArray, pairs: Pairs) -> FloatArray | float:
+    """:math:`V_j` per pair, or the common volume when all are equal."""
+    v0 = float(volume[0])
+    return v0 if np.all(volume == v0) else volume[pairs.j]
+
+
+def _difference_matrix(pairs: Pairs, w: FloatArray) -> sparse.csr_matrix:
+    """The matrix of :math:`(A f)_i = \\sum_j w_{ij}(f_j - f_i)`."""
+    return pairs.matrix(w, diagonal=-pairs.row_sum(w))
+
+
+def kernel_gradient_weights(pairs: Pairs, kernel: Kernel, volume: FloatArray) -> FloatArray:
+    """:math:`V_j\\nabla_i W_{ij} = V_j (W'(r_{ij})/r_{ij})\\,\\mathbf x_{ij}`, shape ``(dim, m)``."""
+    dim = pairs.xij.shape[0]
+    f = pairs.radial(lambda r, h: kernel.dr_over_r(r, h, dim))
+    f *= _at_j(volume, pairs)
+    return pairs.xij * f
+
+
+def sph_gradient(pairs: Pairs, kernel: Kernel, volume: FloatArray) -> list[sparse.csr_matrix]:
+    """Uncorrected SPH difference gradient, spec eq. (16) / 3.1:
+
+    .. math::  \\langle\\partial_\\beta f\\rangle_i = \\sum_j V_j (f_j - f_i)\\,\\partial_\\beta W_{ij}.
+
+    Returns one sparse matrix per component ``beta``.
+    """
+    g = kernel_gradient_weights(pairs, kernel, volume)
+    return [_difference_matrix(pairs, g[b]) for b in range(g.shape[0])]
+
+
+def corrected_gradient(
+    pairs: Pairs,
+    kernel: Kernel,
+    volume: FloatArray,
+    weights: str = "kgc",
+    det_tol: float = 1e-8,
+) -> tuple[list[sparse.csr_matrix], int]:
+    """FO-SSPH corrected and locally symmetrised gradient, spec 2.2 (eqs 15-17 of [J11]):
+
+    .. math::  A_i^{\\alpha\\beta} = \\sum_j w^\\alpha_{ij}\\,(x_j^\\beta - x_i^\\beta),\\qquad
+               \\bar A_i = \\tfrac12(A_i + A_i^{\\mathsf T}),\\qquad
+               \\langle\\nabla f\\rangle_i = \\bar A_i^{-1}\\sum_j (f_j - f_i)\\,\\mathbf w_{ij},
+
+    with :math:`\\mathbf w_{ij} = V_j\\nabla_i W_{ij}` (``weights="kgc"``, kernel gradient
+    correction) or :math:`\\mathbf w_{ij} = V_j(\\mathbf x_j - \\mathbf x_i)W_{ij}`
+    (``weights="ssph"``, the Zhang-Batra SSPH / weighted least-squares reading). Exact for
+    linear fields wherever :math:`\\bar A_i` is invertible, boundary particles included.
+
+    Guard: where :math:`|\\det\\bar A_i| < \\mathrm{det\\_tol}\\,(\\mathrm{tr}\\bar A_i/d)^d`
+    the particle falls back to the uncorrected SPH gradient.
+
+    Returns
+    -------
+    (G, fallbacks)
+        One sparse matrix per component, and the number of fallback particles.
+    """
+    dim, n = pairs.xij.shape[0], pairs.n
+    if weights == "kgc":
+        w = kernel_gradient_weights(pairs, kernel, volume)
+    elif weights == "ssph":
+        w = -pairs.xij * (_at_j(volume, pairs) * pairs.radial(lambda r, h: kernel.value(r, h, dim)))
+    else:
+        raise ValueError(f"gradient weights {weights!r} are not one of 'kgc', 'ssph'")
+    A = np.empty((n, dim, dim))
+    for a in range(dim):
+        for b in range(a, dim):
+            A[:, a, b] = -np.bincount(pairs.i, weights=w[a] * pairs.xij[b], minlength=n)
+            if b > a:
+                A[:, b, a] = -np.bincount(pairs.i, weights=w[b] * pairs.xij[a], minlength=n)
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    scale = np.trace(A, axis1=1, axis2=2) / dim
+    det = np.linalg.det(A)
+    bad = ~(np.abs(det) > det_tol * np.abs(scale) ** dim) | ~np.isfinite(det)
+    Ainv = np.empty_like(A)
+    Ainv[~bad] = np.linalg.inv(A[~bad])
+    Ainv[bad] = np.eye(dim)
+    if bad.any() and weights != "kgc":
+        w_sph = kernel_gradient_weights(pairs, kernel, volume)
+        on_bad = bad[pairs.i]
+        w = np.where(on_bad[None, :], w_sph, w)
+    G = []
+    for b in range(dim):
+        c = Ainv[:, b, 0][pairs.i] * w[0]
+        for a in range(1, dim):
+            c += Ainv[:, b, a][pairs.i] * w[a]
+        G.append(_difference_matrix(pairs, c))
+    return G, int(bad.sum())
+
+
+def split_laplacian(
+    G: list[sparse.csr_matrix], flux_rows: list[BoolArray] | None = None
+) -> sparse.csr_matrix:
+    """The two-pass (split) Laplacian :math:`\\sum_\\beta G_\\beta P_\\beta G_\\beta` (spec 2.3).
+
+    :math:`P_\\beta` zeroes the rows ``flux_rows[beta]`` of the intermediate flux
+    :math:`q_\\beta = G_\\beta T`: there the normal flux is prescribed (Neumann), and its
+    value enters through the affine part instead.
+    """
+    right = []
+    for b, Gb in enumerate(G):
+        Gb = sparse.csr_matrix(Gb, copy=True)
+        if flux_rows is not None and flux_rows[b].any():
+            Gb.data *= np.repeat((~flux_rows[b]).astype(float), np.diff(Gb.indptr))
+        Gb.eliminate_zeros()  # exact zeros (lattice pairs with no offset along b) would cost flops
+        right.append(Gb)
+    # one sparse product [G_1 ... G_d] [P_1 G_1; ...; P_d G_d] instead of d products and a sum
+    return sparse.csr_matrix(_hstack(G) @ _vstack(right))
+
+
+def _vstack(mats: list[sparse.csr_matrix]) -> sparse.csr_matrix:
+    """Stack CSR matrices vertically by concatenating their arrays."""
+    mats = [sparse.csr_matrix(M) for M in mats]
+    offsets = np.cumsum([0] + [M.nnz for M in mats])
+    indptr = np.concatenate([mats[0].indptr[:1]] + [M.indptr[1:] + o for M, o in zip(mats, offsets)])
+    data = np.concatenate([M.data for M in mats])
+    indices = np.concatenate([M.indices for M in mats])
+    return sparse.csr_matrix((data, indices, indptr), shape=(sum(M.shape[0] for M in mats), mats[0].shape[1]))
+
+
+def _hstack(mats: list[sparse.csr_matrix]) -> sparse.csr_matrix:
+    """Stack CSR matrices horizontally. When they share one sparsity pattern (the gradient
+    components on the same pairs), row ``r`` of the result interleaves their entries, so the
+    arrays are a plain ``np.stack(..., axis=1).ravel()`` (CSR needs no column order)."""
+    mats = [sparse.csr_matrix(M) for M in mats]
+    A, d = mats[0], len(mats)
+    same = all(M.nnz == A.nnz and np.array_equal(M.indptr, A.indptr) and np.array_equal(M.indices, A.indices)
+               for M in mats[1:])
+    if not same:
+        return sparse.hstack(mats, format="csr")
+    n_col = A.shape[1]
+    data = np.stack([M.data for M in mats], axis=1).ravel()
+    indices = np.stack([A.indices + k * n_col for k in range(d)], axis=1).ravel()
+    indptr = d * A.indptr.astype(np.int64 if d * A.nnz >= 2**31 - 1 else A.indptr.dtype)
+    return sparse.csr_matrix((data, indices, indptr), shape=(A.shape[0], d * n_col))
+
+
+def brookshaw_weights(pairs: Pairs, kernel: Kernel, volume: FloatArray, eta: float = 0.1) -> FloatArray:
+    """Pair weights of the Brookshaw / Cleary-Monaghan Laplacian (spec 3.1, source 5):
+
+    .. math::  \\omega_{ij} = -V_j\\,\\frac{\\mathbf x_{ij}\\cdot\\nabla_iW_{ij}}{r_{ij}^2 + \\eta^2 h_{ij}^2}
+               = -V_j\\,\\frac{r_{ij}W'(r_{ij})}{r_{ij}^2 + \\eta^2 h_{ij}^2} \\ge 0,
+
+    so that :math:`\\rho_i c_i\\dot T_i = \\sum_j \\frac{4k_ik_j}{k_i+k_j}\\,\\omega_{ij}(T_j - T_i)`
+    (prefactor :math:`2k` for constant ``k``).
+    """
+    dim = pairs.xij.shape[0]
+    return -_at_j(volume, pairs) * pairs.radial(lambda r, h: r * kernel.dr(r, h, dim) / (r**2 + (eta * h) ** 2))
+
+
+def brookshaw_laplacian(pairs: Pairs, kernel: Kernel, volume: FloatArray, eta: float = 0.1) -> sparse.csr_matrix:
+    """:math:`(L f)_i = \\sum_j 2\\omega_{ij}(f_j - f_i)`, the Brookshaw Laplacian with unit ``k``."""
+    return _difference_matrix(pairs, 2.0 * brookshaw_weights(pairs, kernel, volume, eta))
+
+
+@dataclass(frozen=True, eq=False)
+class LaplacianForm:
+    """A Laplacian-form discretisation with its gradient, and how Neumann data enter.
+
+    ``lap @ f + sum_a lap_g[a] * g[a]`` approximates :math:`\\Delta f` and
+    ``grad[b] @ f + sum_a grad_g[a][b] * g[a]`` approximates :math:`\\partial_b f`, where
+    ``g[a]`` is the prescribed normal derivative :math:`\\partial_a f` on the Neumann
+    particles of axis ``a`` (zero elsewhere).
+    """
+
+    lap: sparse.csr_matrix
+    grad: list[sparse.csr_matrix]
+    lap_g: list[FloatArray]
+    grad_g: list[list[FloatArray]]
+    fallbacks: int = 0
+    info: dict = field(default_factory=dict)
+
+
+def _second_derivatives(pairs: Pairs, kernel: Kernel, dim: int) -> tuple[FloatArray, FloatArray]:
+    """``(W'/r, W'' - W'/r)`` per pair, for
+    :math:`\\partial_\\alpha\\partial_\\beta W = (W'' - W'/r)\\,s_\\alpha s_\\beta/r^2 + (W'/r)\\delta_{\\alpha\\beta}`."""
+    f1 = pairs.radial(lambda r, h: kernel.dr_over_r(r, h, dim))
+    f2 = pairs.radial(lambda r, h: kernel.dr2(r, h, dim)) - f1
+    return f1, f2
+
+
+def cspm_operators(
+    pairs: Pairs,
+    kernel: Kernel,
+    volume: FloatArray,
+    neumann_rows: list[BoolArray],
+    den_tol: float = 1e-8,
+) -> LaplacianForm:
+    """CSPM (Chen, Beraun & Carney 1999), spec 3.2, per axis with off-diagonal terms dropped:
+
+    .. math::
+        f_{,\\alpha i} &= \\frac{\\sum_j (f_j - f_i) W_{ij,\\alpha} V_j}{\\sum_j s^\\alpha_{ij} W_{ij,\\alpha} V_j},\\\\
+        f_{,\\alpha\\alpha i} &= \\Big[\\sum_j (f_j - f_i) W_{ij,\\alpha\\alpha} V_j
+                                 - f_{,\\alpha i}\\sum_j s^\\alpha_{ij} W_{ij,\\alpha\\alpha} V_j\\Big]
+                                 \\Big/ \\tfrac12\\sum_j (s^\\alpha_{ij})^2 W_{ij,\\alpha\\alpha} V_j,
+
+    derivatives of :math:`W` taken in :math:`\\mathbf s_{ij} = \\mathbf x_j - \\mathbf x_i`.
+    On a Neumann particle of axis ``a`` the prescribed :math:`g_a` replaces
+    :math:`f_{,a i}`. Where a denominator is tiny (``|D| < den_tol`` times its typical
+    size) the particle falls back to the Brookshaw row, and the event is counted.
+    """
+    dim, n = pairs.xij.shape[0], pairs.n
+    s = -pairs.xij
+    Vj = volume[pairs.j]
+    f1, f2 = _second_derivatives(pairs, kernel, dim)
+    r2 = np.where(pairs.r > 0, pairs.r**2, 1.0)
+    lap = None
+    grad: list[sparse.csr_matrix] = []
+    lap_g: list[FloatArray] = []
+    grad_g: list[list[FloatArray]] = []
+    bad = np.zeros(n, dtype=bool)
+    for a in range(dim):
+        Wa = f1 * s[a]
+        Waa = f2 * s[a] ** 2 / r2 + f1
+        D1 = np.bincount(pairs.i, weights=Vj * s[a] * Wa, minlength=n)
+        E = np.bincount(pairs.i, weights=Vj * s[a] * Waa, minlength=n)
+        D2 = 0.5 * np.bincount(pairs.i, weights=Vj * s[a] ** 2 * Waa, minlength=n)
+        for D in (D1, D2):
+            typical = np.median(np.abs(D))
+            bad |= ~(np.abs(D) > den_tol * typical)
+        D1s = np.where(bad, 1.0, D1)
+        D2s = np.where(bad, 1.0, D2)
+        C = _difference_matrix(pairs, Vj * Wa / D1s[pairs.i])
+        known = neumann_rows[a]
+        Ck = sparse.diags((~known).astype(float)) @ C  # f_{,a} replaced by g_a on Neumann rows
+        S = _difference_matrix(pairs, Vj * Waa / D2s[pairs.i])
+        La = S - sparse.diags(E / D2s) @ Ck
+        lap = La if lap is None else lap + La
+        grad.append(sparse.csr_matrix(Ck))
+        lap_g.append(np.where(known, -E / D2s, 0.0))
+        grad_g.append([np.where(known, 1.0, 0.0) if b == a else np.zeros(n) for b in range(dim)])
+    lap = sparse.csr_matrix(lap)
+    if bad.any():
+        B = brookshaw_laplacian(pairs, kernel, volume)
+        keep = sparse.diags((~bad).astype(float))
+        lap = sparse.csr_matrix(keep @ lap + sparse.diags(bad.astype(float)) @ B)
+        for a in range(dim):
+            lap_g[a] = np.where(bad, 0.0, lap_g[a])
+    return LaplacianForm(lap=lap, grad=grad, lap_g=lap_g, grad_g=grad_g, fallbacks=int(bad.sum()))
+
+
+def _msph_basis(s: FloatArray) -> list[FloatArray]:
+    """Taylor monomials :math:`P_m(\\mathbf s)`: 1, :math:`s_\\alpha`, :math:`s_\\alpha^2/2`, :math:`s_\\alpha s_\\beta` (α<β)."""
+    dim = s.shape[0]
+    P = [np.ones(s.shape[1])] + [s[a] for a in range(dim)] + [0.5 * s[a] ** 2 for a in range(dim)]
+    P += [s[a] * s[b] for a in range(dim) for b in range(a + 1, dim)]
+    return P
+
+
+def _msph_tests(s: FloatArray, W: FloatArray, f1: FloatArray, f2: FloatArray, r2: FloatArray) -> list[FloatArray]:
+    """Test functions :math:`\\psi_k`: W, :math:`W_{,\\alpha}`, :math:`W_{,\\alpha\\alpha}`, :math:`W_{,\\alpha\\beta}` (α<β)."""
+    dim = s.shape[0]
+    psi = [W] + [f1 * s[a] for a in range(dim)] + [f2 * s[a] ** 2 / r2 + f1 for a in range(dim)]
+    psi += [f2 * s[a] * s[b] / r2 for a in range(dim) for b in range(a + 1, dim)]
+    return psi
+
+
+def msph_operators(
+    pairs: Pairs,
+    kernel: Kernel,
+    volume: FloatArray,
+    neumann_rows: list[BoolArray],
+) -> LaplacianForm:
+    """MSPH (Zhang & Batra 2004), spec 3.3: the second-order Taylor system
+
+    .. math::  \\sum_j V_j f_j \\psi_k(\\mathbf s_{ij}) = \\sum_m M_{i,km} Q_{i,m},\\qquad
+               M_{i,km} = \\sum_j V_j \\psi_k(\\mathbf s_{ij}) P_m(\\mathbf s_{ij}),
+
+    :math:`Q = [f, f_{,\\alpha}, f_{,\\alpha\\alpha}, f_{,\\alpha\\beta}]`, the sums including
+    :math:`j = i`; :math:`\\Delta f_i = \\sum_\\alpha Q_{i,\\alpha\\alpha}`. Exact for quadratics.
+    On a Neumann particle of axis ``a`` the equation of :math:`\\psi = W_{,a}` is replaced by
+    :math:`Q_a = g_a` (the prescribed normal derivative). ``pairs`` must include the
+    self pairs (``find_pairs(..., include_self=True)``).
+    """
+    dim, n = pairs.xij.shape[0], pairs.n
+    s = -pairs.xij
+    Vj = volume[pairs.j]
+    W = pairs.radial(lambda r, h: kernel.value(r, h, dim))
+    f1, f2 = _second_derivatives(pairs, kernel, dim)
+    r2 = np.where(pairs.r > 0, pairs.r**2, 1.0)
+    P = _msph_basis(s)
+    psi = _msph_tests(s, W, f1, f2, r2)
+    m = len(P)
+    M = np.empty((n, m, m))
+    for k in range(m):
+        for q in range(m):
+            M[:, k, q] = np.bincount(pairs.i, weights=Vj * psi[k] * P[q], minlength=n)
+    replaced = np.zeros((n, m), dtype=bool)  # rows of M replaced by Q_a = g_a
+    for a in range(dim):
+        rows = neumann_rows[a]
+        replaced[rows, 1 + a] = True
+        M[rows, 1 + a, :] = 0.0
+        M[rows, 1 + a, 1 + a] = 1.0
+    # selectors: the Laplacian (sum of the f_aa unknowns) and each gradient component
+    sel = np.zeros((m, dim + 1))
+    sel[1 + dim : 1 + 2 * dim, 0] = 1.0
+    for b in range(dim):
+        sel[1 + b, 1 + b] = 1.0
+    MT = np.swapaxes(M, 1, 2)
+    fallbacks = 0
+    try:
+        X = np.linalg.solve(MT, np.broadcast_to(sel, (n, m, dim + 1)))
+    except np.linalg.LinAlgError:
+        X = np.linalg.pinv(MT) @ sel
+        fallbacks = int(np.sum(np.linalg.matrix_rank(MT) < m))
+    # pair weights w^c_ij = V_j sum_k X_i[k, c] psi_k(s_ij), k over non-replaced rows
+    keep = ~replaced
+    ops = []
+    for c in range(dim + 1):
+        Xc = X[:, :, c] * keep
+        w = np.zeros(pairs.i.size)
+        for k in range(m):
+            w += Xc[:, k][pairs.i] * psi[k]
+        ops.append(pairs.matrix(Vj * w))
+    lap_g = [np.where(neumann_rows[a], X[:, 1 + a, 0], 0.0) for a in range(dim)]
+    grad_g = [[np.where(neumann_rows[a], X[:, 1 + a, 1 + b], 0.0) for b in range(dim)] for a in range(dim)]
+    return LaplacianForm(lap=ops[0], grad=ops[1:], lap_g=lap_g, grad_g=grad_g, fallbacks=fallbacks)

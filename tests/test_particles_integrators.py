@@ -1,0 +1,130 @@
+"""The shared time integrators of methods/particles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import sparse
+from scipy.linalg import expm
+
+from comparison import ParameterError
+from methods.particles.integrators import FusedStep, SemiDiscrete, dominant_eigenvalue, integrate, stable_step
+
+
+def _system(L: sparse.spmatrix, c: np.ndarray) -> SemiDiscrete:
+    L = sparse.csr_matrix(L)
+    return SemiDiscrete(n=L.shape[0], rhs=lambda t, u: L @ u + c, L=L, affine=c, stability_operator=L)
+
+
+def _laplacian_1d(n: int) -> sparse.csr_matrix:
+    dx = 1.0 / (n + 1)
+    return sparse.diags([1.0, -2.0, 1.0], [-1, 0, 1], shape=(n, n), format="csr") / dx**2
+
+
+def test_euler_lands_exactly_on_output_times() -> None:
+    """du/dt = -u, dt = 0.1, outputs 0.15 and 0.3: steps 0.1, 0.05, 0.1, 0.05."""
+    s = _system(sparse.csr_matrix([[-1.0]]), np.zeros(1))
+    values, rep = integrate(s, np.ones(1), np.array([0.15, 0.3]), "euler", dt=0.1)
+    assert values[0, 0] == pytest.approx(0.9 * 0.95, rel=1e-14)  # exact product of the step factors
+    assert values[1, 0] == pytest.approx((0.9 * 0.95) ** 2, rel=1e-14)
+    assert rep.steps == 4
+
+
+def test_euler_fused_path_matches_plain_euler_with_affine() -> None:
+    L = _laplacian_1d(30)
+    c = np.linspace(0.0, 1.0, 30)
+    u0 = np.sin(np.linspace(0, 3, 30))
+    dt = 1e-4
+    values, rep = integrate(_system(L, c), u0, np.array([0.01]), "euler", dt=dt)
+    u = u0.copy()
+    for _ in range(100):
+        u = u + dt * (L @ u + c)
+    assert np.abs(values[0] - u).max() < 1e-12 * np.abs(u).max()  # same arithmetic, other order
+    assert rep.steps == 100
+
+
+@pytest.mark.parametrize("dia", [True, False])
+def test_fused_step_formats(dia: bool) -> None:
+    L = _laplacian_1d(50) if dia else sparse.random(50, 50, density=0.2, random_state=1, format="csr")
+    F = FusedStep(L, 1e-3)
+    assert F.format == ("dia" if dia else "csr")
+    u, b = np.random.default_rng(0).random(50), np.random.default_rng(1).random(50)
+    out = np.empty(50)
+    F(u, b, out)
+    assert np.abs(out - (u + 1e-3 * (L @ u) + b)).max() < 1e-13 * np.abs(out).max()
+
+
+def test_dominant_eigenvalue_and_stability_limit() -> None:
+    L = _laplacian_1d(200)
+    lam, how = dominant_eigenvalue(L)
+    exact = -4.0 * 201**2 * np.sin(200 * np.pi / (2 * 201)) ** 2
+    assert how == "arpack"
+    # conservative: the estimate includes a 1% margin over the Ritz value, never below |lambda_max|
+    assert 1.0 <= lam.real / exact < 1.012
+    assert stable_step("euler", lam) == pytest.approx(-2.0 / exact, rel=0.012)
+    assert stable_step("euler", lam) <= -2.0 / exact
+    assert stable_step("rk4", lam) == pytest.approx(2.785293563405282 / -exact, rel=0.012)  # RK4 real-axis limit
+
+
+def test_explicit_dt_above_the_limit_is_refused_unless_allowed() -> None:
+    L = _laplacian_1d(50)
+    s = _system(L, np.zeros(50))
+    limit = 2.0 / (4.0 * 51**2)
+    with pytest.raises(ParameterError, match="stability limit"):
+        integrate(s, np.ones(50), np.array([0.01]), "euler", dt=1.2 * limit)
+    values, _ = integrate(s, np.ones(50), np.array([0.001]), "euler", dt=1.2 * limit, allow_unstable=True)
+    assert values.shape == (1, 50)
+    _, rep = integrate(s, np.ones(50), np.array([0.01]), "euler", dt=None)
+    assert rep.dt <= rep.dt_stable and rep.dt == pytest.approx(0.8 * rep.dt_stable)  # the safety factor
+
+
+def _exact_linear(L: sparse.spmatrix, c: np.ndarray, u0: np.ndarray, t: float) -> np.ndarray:
+    n = L.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = L.toarray()
+    aug[:n, n] = c
+    return (expm(t * aug) @ np.concatenate([u0, [1.0]]))[:n]
+
+
+def test_exponential_is_exact_for_constant_affine() -> None:
+    L = _laplacian_1d(40)
+    c = np.cos(np.linspace(0, 2, 40))
+    u0 = np.linspace(-1, 1, 40)
+    times = np.array([0.003, 0.02])
+    values, _ = integrate(_system(L, c), u0, times, "exponential")
+    for k, t in enumerate(times):
+        ref = _exact_linear(L, c, u0, t)
+        assert np.abs(values[k] - ref).max() < 1e-9 * np.abs(ref).max()  # expm_multiply's tolerance
+
+
+@pytest.mark.parametrize("method, order", [("euler", 1.0), ("rk4", 4.0), ("theta", 1.0)])
+def test_observed_time_orders(method: str, order: float) -> None:
+    L = _laplacian_1d(9)
+    c = np.ones(9)
+    u0 = np.sin(np.pi * np.linspace(0.1, 0.9, 9))
+    t = 0.05
+    ref = _exact_linear(L, c, u0, t)
+    errs = []
+    for dt in (t / 40, t / 80):
+        values, _ = integrate(_system(L, c), u0, np.array([t]), method, dt=dt)
+        errs.append(np.abs(values[0] - ref).max())
+    observed = np.log2(errs[0] / errs[1])
+    assert abs(observed - order) < 0.25  # asymptotic range: dt |lambda| <= 0.4
+
+
+def test_crank_nicolson_is_second_order() -> None:
+    L = _laplacian_1d(9)
+    c = np.zeros(9)
+    u0 = np.sin(np.pi * np.linspace(0.1, 0.9, 9))
+    ref = _exact_linear(L, c, u0, 0.05)
+    errs = [np.abs(integrate(_system(L, c), u0, np.array([0.05]), "theta", dt=dt, theta=0.5)[0][0] - ref).max()
+            for dt in (0.05 / 40, 0.05 / 80)]
+    assert abs(np.log2(errs[0] / errs[1]) - 2.0) < 0.25  # second order in dt
+
+
+def test_implicit_methods_need_a_linear_system() -> None:
+    s = SemiDiscrete(n=1, rhs=lambda t, u: -u**3)
+    with pytest.raises(ParameterError, match="linear"):
+        integrate(s, np.ones(1), np.array([1.0]), "theta", dt=0.1)
+    with pytest.raises(ParameterError, match="'leapfrog'"):
+        integrate(s, np.ones(1), np.array([1.0]), "leapfrog", dt=0.1)

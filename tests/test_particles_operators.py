@@ -1,0 +1,238 @@
+"""Kernels, particle sets, neighbour pairs and sparse operators of methods/particles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import sparse
+from scipy.integrate import quad
+from scipy.spatial.distance import cdist
+
+from comparison import Box
+from methods.particles import operators as ops
+from methods.particles.kernels import KERNELS, get_kernel
+from methods.particles.neighbours import find_pairs
+from methods.particles.particleset import particle_set
+
+BOXES = {1: Box((0.0,), (1.0,)), 2: Box((0.0, 0.0), (1.0, 1.0)), 3: Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))}
+SURFACE = {1: 2.0, 2: 2.0 * math.pi, 3: 4.0 * math.pi}
+
+
+# -- kernels ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", KERNELS)
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_kernel_normalised_radially(name: str, dim: int) -> None:
+    k = get_kernel(name, dim)
+    h = 0.37
+    mass = quad(lambda r: SURFACE[dim] * k.value(r, h, dim) * r ** (dim - 1), 0, k.support * h, limit=200, points=[h, 2 * h])[0]
+    assert mass == pytest.approx(1.0, abs=1e-9)  # adaptive quadrature of a piecewise polynomial: ~1e-12
+
+
+@pytest.mark.parametrize("name", KERNELS)
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_kernel_moments_on_a_lattice(name: str, dim: int) -> None:
+    """Zeroth, first and second moments by a midpoint sum over a fine shifted lattice."""
+    k = get_kernel(name, dim)
+    h = 1.0
+    n_per_h = 10 if dim < 3 else 6
+    dx = h / n_per_h
+    R = k.support * h
+    axis = np.arange(-R - 0.13 * dx, R + dx, dx)  # shifted: the sum is not symmetric by construction
+    grids = np.meshgrid(*([axis] * dim), indexing="ij")
+    x = np.stack([g.ravel() for g in grids])
+    r = np.sqrt((x**2).sum(0))
+    W = k.value(r, h, dim) * dx**dim
+    m0 = W.sum()
+    m1 = (x * W).sum(1)
+    m2 = (r**2 * W).sum()
+    m2_exact = quad(lambda s: SURFACE[dim] * k.value(s, h, dim) * s ** (dim + 1), 0, R, limit=200, points=[1.0, 2.0])[0]
+    # a lattice sum of a C2 (or smoother) compact function at h/dx = 6..10 is accurate to ~1e-4
+    assert m0 == pytest.approx(1.0, abs=2e-3)
+    assert np.abs(m1).max() < 2e-3 * h  # first moment vanishes by symmetry; lattice error only
+    assert 0.0 < m2_exact < 10.0 * h**2  # finite second moment
+    assert m2 == pytest.approx(m2_exact, rel=5e-3)
+
+
+@pytest.mark.parametrize("name", KERNELS)
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_kernel_derivatives_match_finite_differences(name: str, dim: int) -> None:
+    k = get_kernel(name, dim)
+    h = 0.8
+    r = np.linspace(0.03, k.support * h - 0.03, 37)
+    r = r[np.all(np.abs(r[:, None] - np.array([h, 2 * h])) > 0.01, axis=1)]  # away from spline knots
+    e = 1e-5
+    fd1 = (k.value(r + e, h, dim) - k.value(r - e, h, dim)) / (2 * e)
+    fd2 = (k.dr(r + e, h, dim) - k.dr(r - e, h, dim)) / (2 * e)
+    scale = np.abs(k.value(0.0, h, dim)) / h
+    # central differences: truncation ~e^2 W''' and round-off ~1e-16 W / e, both below 1e-8 here
+    assert np.abs(fd1 - k.dr(r, h, dim)).max() < 1e-8 * scale
+    assert np.abs(fd2 - k.dr2(r, h, dim)).max() < 1e-8 * scale / h
+    assert np.all(k.value(np.array([k.support * h, 1.5 * k.support * h]), h, dim) == 0.0)  # compact support
+    assert np.all(k.dr(r, h, dim) <= 1e-15 * scale)  # monotone: W' <= 0
+
+
+def test_unknown_kernel_is_named() -> None:
+    with pytest.raises(ValueError, match="'spline7'"):
+        get_kernel("spline7", 2)
+
+
+# -- particle sets -------------------------------------------------------------------------
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_regular_set(dim: int) -> None:
+    box = BOXES[dim] if dim != 2 else Box((0.0, 0.0), (2.0, 1.0))
+    ps = particle_set(box, 9)
+    assert ps.shape == box.grid_shape(9)
+    assert ps.n == int(np.prod(box.grid_shape(9)))
+    assert np.allclose(ps.spacing, 0.125, rtol=0, atol=1e-15)  # exact lattice spacing
+    assert np.allclose(ps.volume, 0.125**dim, rtol=1e-14)  # V = dx^d (spec 2.1 [A])
+    assert np.all(box.contains(ps.x))
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_irregular_set_recipe(dim: int) -> None:
+    box = BOXES[dim]
+    N = 11
+    reg = particle_set(box, N)
+    irr = particle_set(box, N, "irregular", gamma=0.5, seed=3)
+    shift = irr.x - reg.x
+    dx = reg.dx
+    assert np.abs(shift).max() <= 0.25 * dx + 1e-15  # gamma/2 dx at most
+    assert np.abs(shift).max() > 0.2 * dx  # and it is really perturbed (many draws near the maximum)
+    for side in box.sides:
+        on = box.side_mask(side, reg.x)
+        axis, _ = box.side_axis(side)
+        assert np.array_equal(irr.x[axis, on], reg.x[axis, on])  # normal coordinate on the side is kept
+    corners = np.all([box.side_mask(s, reg.x) for s in box.sides[::2]], axis=0)
+    assert np.array_equal(irr.x[:, corners], reg.x[:, corners])  # corners do not move
+    again = particle_set(box, N, "irregular", gamma=0.5, seed=3)
+    other = particle_set(box, N, "irregular", gamma=0.5, seed=4)
+    assert np.array_equal(again.x, irr.x) and not np.array_equal(other.x, irr.x)  # seeded
+
+
+def test_irregular_1d_middle_fixed_and_local_spacing() -> None:
+    ps = particle_set(BOXES[1], 21, "irregular", gamma=0.5, seed=0, volume="local")
+    x = ps.x[0]
+    assert x[10] == 0.5  # kept exactly, so the error at x = 0.5 needs no interpolation
+    assert np.all(np.diff(x) > 0.4 * ps.dx)  # gamma = 0.5: neighbours at least dx/2 apart
+    d = np.concatenate([[x[1] - x[0]], (x[2:] - x[:-2]) / 2, [x[-1] - x[-2]]])
+    assert np.allclose(ps.spacing, d, rtol=1e-14)  # spec 2.1 [A] local spacing
+    assert np.allclose(ps.volume, d, rtol=1e-14)
+
+
+# -- neighbours ----------------------------------------------------------------------------
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_pairs_match_brute_force(dim: int) -> None:
+    ps = particle_set(BOXES[dim], 7, "irregular", gamma=0.5, seed=1)
+    h_factor, support = 1.2, 2.0
+    pairs = find_pairs(ps.x, ps.spacing, h_factor, support)
+    D = cdist(ps.x.T, ps.x.T)
+    H = h_factor * 0.5 * (ps.spacing[:, None] + ps.spacing[None, :])
+    want = (D < support * H) & ~np.eye(ps.n, dtype=bool)
+    got = np.zeros_like(want)
+    got[pairs.i, pairs.j] = True
+    assert np.array_equal(got, want)
+    assert pairs.i.size == want.sum()  # each directed pair once
+    assert np.allclose(pairs.r, D[pairs.i, pairs.j], rtol=1e-14)
+    assert np.allclose(pairs.xij, ps.x[:, pairs.i] - ps.x[:, pairs.j], atol=1e-15)
+    assert np.allclose(pairs.h, H[pairs.i, pairs.j], rtol=1e-14)
+
+
+# -- operators -----------------------------------------------------------------------------
+def _linear(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array([0.3, -1.2, 0.7])[: x.shape[0]]
+    return 1.5 + a @ x, a
+
+
+@pytest.mark.parametrize("weights", ["kgc", "ssph"])
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_corrected_gradient_is_exact_for_linear_fields(dim: int, weights: str) -> None:
+    ps = particle_set(BOXES[dim], 21 if dim < 3 else 9, "irregular", gamma=0.5, seed=2)
+    k = get_kernel("cubic", dim)
+    pairs = find_pairs(ps.x, ps.spacing, 1.1, k.support)
+    f, a = _linear(ps.x)
+    G, fallbacks = ops.corrected_gradient(pairs, k, ps.volume, weights)
+    assert fallbacks == 0
+    err = max(np.abs(G[b] @ f - a[b]).max() for b in range(dim))
+    assert err < 1e-11  # round-off only, boundary particles included (all particles checked)
+    # the uncorrected gradient is visibly wrong at the truncated boundary support
+    S = ops.sph_gradient(pairs, k, ps.volume)
+    assert max(np.abs(S[b] @ f - a[b]).max() for b in range(dim)) > 0.1
+
+
+def test_corrected_gradient_guard_counts_singular_particles() -> None:
+    x = np.stack([np.linspace(0, 1, 11), np.zeros(11)])  # collinear: A_yy = 0 everywhere
+    k = get_kernel("cubic", 2)
+    pairs = find_pairs(x, np.full(11, 0.1), 1.0, k.support)
+    G, fallbacks = ops.corrected_gradient(pairs, k, np.full(11, 0.01))
+    assert fallbacks == 11
+    assert np.all(np.isfinite(G[0].data)) and np.all(np.isfinite(G[1].data))
+
+
+def test_split_laplacian_1d_regular_is_the_wide_difference() -> None:
+    """Spec 2.1 [V]: with h = dx only j = i +- 1 are neighbours and FO-SSPH is
+    (T_{i+2} - 2 T_i + T_{i-2}) / (4 dx^2) in the interior."""
+    ps = particle_set(BOXES[1], 21)
+    k = get_kernel("cubic", 1)
+    pairs = find_pairs(ps.x, ps.spacing, 1.0, k.support)
+    G, _ = ops.corrected_gradient(pairs, k, ps.volume)
+    L = ops.split_laplacian(G).toarray()
+    T = np.sin(3.0 * ps.x[0]) + ps.x[0] ** 3
+    i = np.arange(2, 19)
+    wide = (T[i + 2] - 2 * T[i] + T[i - 2]) / (4 * ps.dx**2)
+    assert np.abs((L @ T)[i] - wide).max() < 1e-9 * np.abs(wide).max()  # identical up to round-off
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_msph_laplacian_is_exact_for_quadratics(dim: int) -> None:
+    ps = particle_set(BOXES[dim], 15 if dim < 3 else 8, "irregular", gamma=0.5, seed=5)
+    k = get_kernel("cubic", dim)
+    pairs = find_pairs(ps.x, ps.spacing, 1.3, k.support, include_self=True)
+    x = ps.x
+    c = np.array([0.8, -0.4, 1.1])[:dim]
+    f = 0.7 + x[0] - 2 * x[-1] + 0.5 * (c[:, None] * x**2).sum(0) + (x[0] * x[-1] if dim > 1 else 0.0)
+    lap_exact = c.sum()
+    grad_exact = [1.0 + c[0] * x[0] + (x[-1] if dim > 1 else 0.0)]
+    grad_exact += [c[b] * x[b] for b in range(1, dim)]
+    if dim > 1:
+        grad_exact[-1] = grad_exact[-1] - 2.0 + x[0]
+    else:
+        grad_exact[0] = grad_exact[0] - 2.0
+    none = [np.zeros(ps.n, dtype=bool)] * dim
+    F = ops.msph_operators(pairs, k, ps.volume, none)
+    assert np.abs(F.lap @ f - lap_exact).max() < 1e-8  # round-off of the 3x3..10x10 moment solves
+    for b in range(dim):
+        assert np.abs(F.grad[b] @ f - grad_exact[b]).max() < 1e-8
+    # with the normal derivative prescribed on the upper x side the rows stay exact
+    rows = [BOXES[dim].side_mask("right", x)] + [np.zeros(ps.n, dtype=bool)] * (dim - 1)
+    Fn = ops.msph_operators(pairs, k, ps.volume, rows)
+    g = np.where(rows[0], grad_exact[0], 0.0)
+    assert np.abs(Fn.lap @ f + Fn.lap_g[0] * g - lap_exact).max() < 1e-8
+
+
+def test_cspm_1d_second_derivative_is_consistent() -> None:
+    ps = particle_set(BOXES[1], 21, "irregular", gamma=0.5, seed=1)
+    k = get_kernel("cubic", 1)
+    pairs = find_pairs(ps.x, ps.spacing, 1.3, k.support)
+    F = ops.cspm_operators(pairs, k, ps.volume, [np.zeros(ps.n, dtype=bool)])
+    f, a = _linear(ps.x)
+    assert np.abs(F.lap @ f).max() < 1e-9  # a linear field has zero second derivative, to round-off
+    assert np.abs(F.grad[0] @ f - a[0]).max() < 1e-12  # CSPM gradient is exact for linear fields
+    x = ps.x[0]
+    inner = (x > 0.2) & (x < 0.8)
+    q = np.cos(2.0 * x)
+    err = np.abs((F.lap @ q) - (-4.0 * q))[inner].max()
+    assert err < 0.05 * 4.0  # O(dx) consistent on irregular particles (dx = 0.05)
+
+
+def test_brookshaw_rows_sum_to_zero_and_are_diffusive() -> None:
+    ps = particle_set(BOXES[2], 11, "irregular", gamma=0.5, seed=0)
+    k = get_kernel("cubic", 2)
+    pairs = find_pairs(ps.x, ps.spacing, 1.1, k.support)
+    L = ops.brookshaw_laplacian(pairs, k, ps.volume)
+    assert np.abs(np.asarray(L.sum(axis=1))).max() < 1e-9 * abs(L.diagonal()).max()  # constants are steady
+    off = L - sparse.diags(L.diagonal())
+    assert off.min() >= 0.0 and L.diagonal().max() < 0.0  # an M-matrix: a maximum principle holds
+    # symmetric with uniform volumes: conservative (sum_i V_i dT_i/dt = 0)
+    assert abs(L - L.T).max() < 1e-12 * abs(L).max()
