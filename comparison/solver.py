@@ -39,6 +39,9 @@ class Solver(ABC):
         ``"particle"``, ``"fem"``, ``"meshless-galerkin"`` ...: for grouping in reports.
     description : str
         One line for listings.
+    dirichlet : str
+        ``"strong"`` when Dirichlet values hold exactly at the solver's Dirichlet points,
+        ``"weak"`` when they are imposed in an integral sense (EFG multipliers, Nitsche).
     """
 
     name: ClassVar[str] = ""
@@ -47,6 +50,7 @@ class Solver(ABC):
     requires: ClassVar[tuple[str, ...]] = ()
     family: ClassVar[str] = ""
     description: ClassVar[str] = ""
+    dirichlet: ClassVar[str] = "strong"
 
     def __init__(self) -> None:
         self.jit_seconds = 0.0

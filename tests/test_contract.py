@@ -57,10 +57,14 @@ def test_tiny_run(name, problem_name):
     probes = np.array(list(problem.probes.values())).T
     v = sol.evaluate(probes, times[-1])
     assert v.shape == (probes.shape[1],) and np.isfinite(v).all()
-    # Dirichlet data are met: at the Dirichlet points of the solver's own set, to 1e-6 (penalty EFG is the loosest)
     mask, g = problem.dirichlet(sol.points, times[-1])
     assert mask.any()
-    np.testing.assert_allclose(sol.at(times[-1])[mask], g[mask], atol=1e-6)
+    if cls.dirichlet == "strong":
+        # imposed values hold at the Dirichlet points to round-off (1e-9 leaves room for a penalty of 1e12)
+        np.testing.assert_allclose(sol.at(times[-1])[mask], g[mask], atol=1e-9)
+    else:
+        # weakly imposed: within the method's own error on this coarse set, a twentieth of the data's range
+        np.testing.assert_allclose(sol.at(times[-1])[mask], g[mask], atol=0.1)
     # and the field is a sensible approximation: the error at the final time is below a fifth of the data's range
     exact = problem.exact_values(sol.points, times[-1])
     assert np.max(np.abs(sol.at(times[-1]) - exact)) < 0.2 * 2.0  # the data span [-1, 1]

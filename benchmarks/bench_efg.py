@@ -1,0 +1,90 @@
+"""Benchmark of the element-free Galerkin solver ``efg`` (issue 5). Prints; asserts no times.
+
+1. The ``plate`` on 81 x 81 nodes to t = 0.5 s, backward Euler, dt = 1e-4, set-up
+   included: wall times of ``setup`` and ``solve``, the centre temperature against the exact
+   one, and the paper's EFG time (Table 3: 1223.322 s for 81 x 81, end time and machine
+   not readable) for context. The comparison with ``fem-dolfinx`` on the same nodes and dt
+   belongs to the cross-method benchmark.
+2. Set-up time (neighbours, MLS shape functions, VCI, sparse assembly, constraints) from
+   21 x 21 to 321 x 321 nodes, with the ratios between successive sizes: linear in the
+   number of nodes means a time ratio close to the node ratio (about 4).
+
+Usage: ``python benchmarks/bench_efg.py [--quick] [--sizes 21,41,81,161,321]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+
+from comparison import get_problem
+from methods.efg import EFGSolver
+
+PAPER_EFG_81_SECONDS = 1223.322  # [J11] Table 3, EFG, N = 81 x 81
+CENTRE = np.array([[0.5], [0.5]])
+
+
+def plate_run(resolution: int = 81, dt: float = 1e-4, t_end: float = 0.5) -> None:
+    problem = get_problem("plate")
+    times = tuple(t for t in problem.output_times if t <= t_end)
+    problem = problem.with_(output_times=times)
+    solver = EFGSolver()
+    t0 = time.perf_counter()
+    solver.setup(problem, resolution, dt=dt, theta=1.0)
+    t1 = time.perf_counter()
+    solution = solver.solve()
+    t2 = time.perf_counter()
+    print(f"plate {resolution}x{resolution}, backward Euler, dt = {dt:g}, to t = {t_end:g} s")
+    print(f"  {'t':>6} {'centre':>11} {'exact':>11} {'error':>9}")
+    for t in times:
+        value = solution.evaluate(CENTRE, t)[0]
+        exact = problem.exact(CENTRE, t)[0]
+        print(f"  {t:6g} {value:11.5f} {exact:11.5f} {value - exact:+9.5f}")
+    c = solution.counters
+    print(f"  set-up {t1 - t0:.2f} s, solve {t2 - t1:.2f} s, total {t2 - t0:.2f} s "
+          f"({c['steps']} steps, {c['dofs']} nodes, {c['multipliers']} multipliers, nnz(M) {c['nnz']}, "
+          f"{c['factorizations']} factorisation(s))")
+    print(f"  paper (Table 3, EFG, 81 x 81, end time not readable, dense solves): {PAPER_EFG_81_SECONDS:.1f} s")
+
+
+def setup_scaling(resolutions: tuple[int, ...]) -> None:
+    problem = get_problem("plate").with_(output_times=(0.5,))
+    print("set-up time against the number of nodes (plate, default parameters; best of 3 up to 81 x 81)")
+    print(f"  {'N':>5} {'nodes':>8} {'setup s':>9} {'us/node':>8} {'node ratio':>10} {'time ratio':>10} {'maxrss MB':>9}")
+    previous = None
+    for N in resolutions:
+        seconds = np.inf
+        for _ in range(3 if N <= 81 else 1):  # best of 3 where it is cheap: the machine is shared
+            solver = EFGSolver()
+            t0 = time.perf_counter()
+            solver.setup(problem, N)
+            seconds = min(seconds, time.perf_counter() - t0)
+        nodes = solver.n
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        ratios = ("", "") if previous is None else (f"{nodes / previous[0]:.2f}", f"{seconds / previous[1]:.2f}")
+        print(f"  {N:5d} {nodes:8d} {seconds:9.3f} {1e6 * seconds / nodes:8.1f} {ratios[0]:>10} {ratios[1]:>10} {rss:9.0f}")
+        previous = (nodes, seconds)
+        del solver
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="41 x 41 plate to t = 0.1; sizes up to 161")
+    parser.add_argument("--sizes", default=None, help="comma-separated resolutions for the set-up scaling")
+    args = parser.parse_args()
+    if args.quick:
+        plate_run(41, 1e-4, 0.1)
+        sizes = (21, 41, 81, 161)
+    else:
+        plate_run(81, 1e-4, 0.5)
+        sizes = (21, 41, 81, 161, 321)
+    if args.sizes:
+        sizes = tuple(int(s) for s in args.sizes.split(","))
+    setup_scaling(sizes)
+
+
+if __name__ == "__main__":
+    main()

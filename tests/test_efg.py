@@ -1,0 +1,295 @@
+"""Element-free Galerkin solver ``efg`` (methods/efg.py): MLS consistency, patch tests,
+convergence, the paper's plate, mixed conditions and k(T)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, get_problem, get_solver
+from methods.efg import EFGSolver, basis_exponents, gauss_grid, monomials, shape_matrix, weight_function
+
+
+def unit_problem(dim: int, field=None, boundary=None, times=(0.1,), source=0.0, initial=0.0) -> Problem:
+    box = Box((0.0,) * dim, (1.0,) * dim)
+    boundary = boundary if boundary is not None else {s: Dirichlet(field if field else 0.0) for s in box.sides}
+    return Problem("unit", box, Material(1.0, 1.0), boundary, initial, times, source=source, exact=field)
+
+
+def linear_field(x, t):
+    x = np.asarray(x, dtype=float)
+    return 1.0 + 2.0 * x[0] + (3.0 * x[1] if x.shape[0] > 1 else 0.0)
+
+
+def sine_decay(dim: int):
+    def field(x, t):
+        x = np.asarray(x, dtype=float).reshape(dim, -1)
+        return np.exp(-dim * np.pi**2 * t) * np.prod(np.sin(np.pi * x), axis=0)
+
+    return field
+
+
+# -- weight functions and MLS consistency ----------------------------------------------------
+@pytest.mark.parametrize("kind", ["cubic", "quartic", "gaussian"])
+def test_weight_function_values_and_derivative(kind):
+    r = np.linspace(0.01, 0.99, 97)
+    w, dw = weight_function(r, kind)
+    eps = 1e-6
+    fd = (weight_function(r + eps, kind)[0] - weight_function(r - eps, kind)[0]) / (2 * eps)
+    assert np.max(np.abs(dw - fd)) < 1e-7  # central difference error ~ eps^2 w''' ~ 1e-11, round-off 1e-10
+    assert abs(weight_function(np.array([1.0]), kind)[0][0]) < 1e-14  # w vanishes on the support's edge
+    assert weight_function(np.array([1.2]), kind)[0][0] == 0.0  # and outside it
+    assert np.all(np.diff(w) < 0)  # decreasing in r
+
+
+def test_cubic_spline_is_the_spec_formula():
+    w, _ = weight_function(np.array([0.0, 0.25, 0.5, 0.75]), "cubic")
+    expected = [2 / 3, 2 / 3 - 4 / 16 + 4 / 64, 1 / 6, 4 / 3 - 3 + 4 * 0.5625 - 4 / 3 * 0.421875]
+    assert np.allclose(w, expected, rtol=0, atol=1e-15)  # both branches, and continuity at r = 1/2 (1/6)
+
+
+def consistency_errors(solver: EFGSolver) -> tuple[float, float]:
+    """max |sum_I phi_I p(x_I) - p(x)| and the same for the gradients, at the Gauss points."""
+    exps = basis_exponents(solver.dim, solver.p["basis"])
+    xq, _, idx, valid, phi, dphi = solver.quadrature()
+    P = monomials(solver.nodes.T, exps)[idx] * valid[..., None]  # (n, K, m)
+    x = xq.T
+    err = np.abs(np.einsum("nk,nkm->nm", phi, P) - monomials(x, exps)).max()
+    gerr = 0.0
+    for k in range(solver.dim):
+        lowered = exps.copy()
+        lowered[:, k] = np.maximum(exps[:, k] - 1, 0)
+        dp = exps[:, k] * monomials(x, lowered)
+        gerr = max(gerr, np.abs(np.einsum("nk,nkm->nm", dphi[k], P) - dp).max())
+    return err, gerr
+
+
+@pytest.mark.parametrize("distribution", ["regular", "irregular"])
+@pytest.mark.parametrize("basis", ["linear", "quadratic"])
+@pytest.mark.parametrize("dim", [1, 2])
+def test_partition_of_unity_and_reproduction(dim, basis, distribution):
+    s = EFGSolver()
+    s.setup(unit_problem(dim), 11, basis=basis, distribution=distribution)
+    _, _, _, _, phi, dphi = s.quadrature()
+    pou = np.abs(phi.sum(axis=1) - 1).max()
+    gpou = np.abs(dphi.sum(axis=2)).max()
+    err, gerr = consistency_errors(s)
+    assert pou < 1e-12 and gpou < 1e-12  # MLS partition of unity: exact up to round-off
+    assert err < 1e-12 and gerr < 1e-12  # reproduces its basis (and its gradients) exactly
+
+
+@pytest.mark.parametrize("support", ["rectangular", "circular"])
+@pytest.mark.parametrize("weight", ["cubic", "quartic", "gaussian"])
+def test_gradients_match_finite_differences(weight, support):
+    s = EFGSolver()
+    s.setup(unit_problem(2), 6, weight=weight, support=support, distribution="irregular")
+    x = np.random.default_rng(3).uniform(0.02, 0.98, (2, 40))
+    idx, valid, _, dphi = s.shape(x)
+    eps = 1e-6
+    for k in range(2):
+        e = np.zeros((2, 1))
+        e[k] = eps
+        plus = shape_matrix(*s.shape(x + e, gradient=False)[:3], s.n).toarray()
+        minus = shape_matrix(*s.shape(x - e, gradient=False)[:3], s.n).toarray()
+        exact = shape_matrix(idx, valid, dphi[k], s.n).toarray()
+        assert np.abs((plus - minus) / (2 * eps) - exact).max() < 1e-5  # O(eps^2 phi''') and round-off/eps
+    err, gerr = consistency_errors(s)
+    assert err < 1e-12 and gerr < 1e-12  # every weight and support shape keeps linear consistency
+
+
+# -- patch tests ----------------------------------------------------------------------------
+PATCH_BOUNDARIES = {
+    "dirichlet": {s: Dirichlet(linear_field) for s in ("left", "right", "bottom", "top")},
+    "mixed": {"left": Dirichlet(linear_field), "right": Dirichlet(linear_field), "bottom": Neumann(-3.0), "top": Neumann(3.0)},
+}
+
+
+@pytest.mark.parametrize("support", ["rectangular", "circular"])
+@pytest.mark.parametrize("case", ["dirichlet", "mixed"])
+def test_patch_test_steady_linear_field(case, support):
+    s = EFGSolver()
+    s.setup(unit_problem(2, linear_field, PATCH_BOUNDARIES[case]), 11, support=support, distribution="irregular")
+    a = s.steady()
+    x = np.random.default_rng(0).uniform(0, 1, (2, 300))
+    assert np.abs(s.Phi_nodes @ a - linear_field(s.nodes, 0)).max() < 1e-10  # linear fields are in the space
+    assert np.abs(s.interpolate(x, a) - linear_field(x, 0)).max() < 1e-10  # and VCI makes the test exact
+
+
+def test_patch_test_1d():
+    s = EFGSolver()
+    s.setup(unit_problem(1, linear_field, {"left": Dirichlet(linear_field), "right": Neumann(2.0)}), 9)
+    a = s.steady()
+    assert np.abs(s.Phi_nodes @ a - linear_field(s.nodes, 0)).max() < 1e-10  # exact, as in 2D
+
+
+@pytest.mark.parametrize("theta", [1.0, 0.5])
+def test_transient_patch_test_time_dependent_dirichlet(theta):
+    # T = 1 + 2x + 3y + t solves T_t = lap T + 1; linear in t, so the theta-scheme is exact too
+    def field(x, t):
+        return linear_field(x, t) + t
+
+    prob = unit_problem(2, field, {s: Dirichlet(field) for s in ("left", "right", "bottom", "top")},
+                        times=(0.05, 0.125), source=1.0, initial=field)
+    s = EFGSolver()
+    s.setup(prob, 9, dt=0.02, theta=theta)
+    sol = s.solve()
+    for t in prob.output_times:
+        assert np.abs(sol.at(t) - field(sol.points, t)).max() < 1e-10  # exact in space and in time
+    assert sol.steps == 3 + 4  # 0.05 = 2 x 0.02 + 0.01, then 0.075 = 3 x 0.02 + 0.015: shortened last steps
+
+
+def test_plain_gauss_patch_error_is_quadrature_error():
+    """Without VCI the patch test fails at the quadrature error, which falls with quad_order."""
+    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    errors = []
+    for order in (4, 8):
+        s = EFGSolver()
+        s.setup(prob, 11, integration="gauss", quad_order=order)
+        errors.append(np.abs(s.Phi_nodes @ s.steady() - linear_field(s.nodes, 0)).max())
+    assert errors[1] < errors[0] / 100  # Gauss error of rational MLS integrands: ~3e-5 -> ~5e-9
+
+
+def test_penalty_error_falls_with_the_penalty():
+    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    errors = []
+    for penalty in (1e4, 1e7):
+        s = EFGSolver()
+        s.setup(prob, 11, bc="penalty", penalty=penalty)
+        errors.append(np.abs(s.Phi_nodes @ s.steady() - linear_field(s.nodes, 0)).max())
+    assert errors[1] < errors[0] / 100  # penalty is consistent only to O(1/beta)
+    assert errors[1] < 1e-5  # beta = 1e7 max|K_ij|
+
+
+def test_node_collocated_multipliers_satisfy_the_nodal_values():
+    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    s = EFGSolver()
+    s.setup(prob, 11, multipliers="nodes")
+    a = s.steady()
+    mask, g = prob.dirichlet(s.nodes, 0.0)
+    assert np.abs((s.Phi_nodes @ a)[mask] - g[mask]).max() < 1e-12  # u^h(x_b) = g(x_b) is imposed exactly
+
+
+# -- convergence ------------------------------------------------------------------------------
+def l2_errors(dim, resolutions, **params):
+    field = sine_decay(dim)
+    prob = unit_problem(dim, field, times=(0.05,), initial=field)
+    xe, we = gauss_grid([np.linspace(0, 1, 41)] * dim, 6)
+    out = []
+    for N in resolutions:
+        s = EFGSolver()
+        s.setup(prob, N, theta=0.5, **params)
+        sol = s.solve()
+        out.append(np.sqrt(np.sum(we * (sol.evaluate(xe, 0.05) - field(xe, 0.05)) ** 2)))
+    h = 1.0 / (np.asarray(resolutions) - 1)
+    return np.polyfit(np.log(h), np.log(out), 1)[0], out
+
+
+@pytest.mark.parametrize("distribution", ["regular", "irregular"])
+def test_l2_order_linear_basis_1d(distribution):
+    order, _ = l2_errors(1, [21, 41, 81], dt=1e-5, distribution=distribution)
+    assert order >= 1.8  # linear MLS: O(h^2) in L2 (regular nodes superconverge, ~3.5)
+
+
+def test_l2_order_quadratic_basis_1d():
+    order, _ = l2_errors(1, [11, 21, 41], dt=1e-5, basis="quadratic")
+    assert order >= 2.8  # quadratic MLS: O(h^3) in L2
+
+
+def test_l2_order_linear_basis_2d():
+    order, errors = l2_errors(2, [9, 17], dt=1e-3)
+    assert order >= 1.8  # linear MLS: O(h^2) in L2; CN time error at dt=1e-3 (~1e-6) is below both errors
+    assert errors[-1] < 1e-4
+
+
+# -- the paper's cases ------------------------------------------------------------------------
+def test_plate_centre_quick_form():
+    """Quick form of the 81 x 81, dt = 1e-5 check (benchmarks/bench_efg.py runs the full one)."""
+    centre = np.array([[0.5], [0.5]])
+    prob = get_problem("plate")
+    s = EFGSolver()
+    s.setup(prob.with_(output_times=(0.05,)), 41, dt=1e-5)
+    sol = s.solve()
+    assert abs(sol.evaluate(centre, 0.05)[0] - 80.70696) < 0.1  # issue 5: within 0.1 C of the exact centre
+    s = EFGSolver()
+    s.setup(prob.with_(output_times=(0.5,)), 41, dt=1e-3)
+    sol = s.solve()
+    assert abs(sol.evaluate(centre, 0.5)[0] - 199.98323) < 0.1  # near steady: BE's error has decayed
+
+
+# regular nodes: 8e-4 C measured at 21 x 21; irregular (gamma = 0.5): 2e-3 to 1.6e-2 C at 41 x 41, seeds 0-2
+@pytest.mark.parametrize("distribution, resolution, tol", [("regular", 21, 0.01), ("irregular", 41, 0.05)])
+def test_plate_steady_state_and_well_posed_constraints(distribution, resolution, tol):
+    s = EFGSolver()
+    s.setup(get_problem("plate"), resolution, distribution=distribution)
+    a = s.steady(10.0)
+    assert abs(s.interpolate(np.array([[0.5], [0.5]]), a)[0] - 200.0) < tol  # eq (25): 200 C at the centre
+    smallest = np.linalg.svd(s.C.toarray(), compute_uv=False).min()
+    assert smallest > 0.05  # corner hats merged: ~0.1 (two hats per corner gave 2e-4 and max|a| ~ 1e5)
+    assert np.abs(a).max() < 1000  # parameters stay of the size of the data (overshoot near the hot corners)
+
+
+def test_values_are_the_mls_field_at_the_nodes():
+    prob = unit_problem(2, sine_decay(2), times=(0.02,), initial=sine_decay(2))
+    s = EFGSolver()
+    s.setup(prob, 11, dt=1e-3)
+    sol = s.solve()
+    assert np.abs(sol.values[0] - sol.evaluate(sol.points, 0.02)).max() < 1e-12  # values = u^h(x_I)
+    assert np.abs(sol.values[0] - sol.coefficients[0]).max() > 1e-3  # MLS does not interpolate: a_I != u^h(x_I)
+
+
+@pytest.mark.parametrize("bc", ["lagrange", "penalty"])
+def test_mixed_dirichlet_and_insulated_side(bc):
+    prob = get_problem("mixed-2d-neumann")
+    s = EFGSolver()
+    s.setup(prob, 21, dt=1e-4, bc=bc)
+    sol = s.solve()
+    for t in prob.output_times:
+        # BE at dt = 1e-4 dominates: ~4e-3 at t = 0.01 (steep start), ~7e-4 later
+        assert np.abs(sol.at(t) - prob.exact(sol.points, t)).max() < (1e-2 if t < 0.05 else 2e-3)
+
+
+def test_time_dependent_neumann_flux_1d():
+    prob = get_problem("neumann-1d")  # T = exp(-mu^2 t) sin(mu x), outward flux k mu cos(mu) exp(-mu^2 t) at x = 1
+    errors = []
+    for N in (21, 41):
+        s = EFGSolver()
+        s.setup(prob, N, dt=1e-3, theta=0.5)
+        sol = s.solve()
+        errors.append(max(np.abs(sol.at(t) - prob.exact(sol.points, t)).max() for t in prob.output_times))
+    assert errors[0] < 3e-5  # measured 1.1e-5: O(h^2) with h = 0.05
+    assert errors[0] / errors[1] > 3.0  # second order: ratio ~3.8 (CN error at dt = 1e-3 is ~1e-8)
+
+
+@pytest.mark.parametrize("case", ["a", "b", "c"])
+def test_nonlinear_conductivity_newton_and_picard(case):
+    prob = get_problem(f"nonlinear-1d-{case}").with_(output_times=(0.05, 5.0))
+    x = np.array([[0.25, 0.5, 0.75]])
+    sols = {}
+    for method in ("newton", "picard"):
+        s = EFGSolver()
+        s.setup(prob, 41, dt=2e-2, nonlinear_solver=method)
+        sols[method] = s.solve()
+    newton, picard = sols["newton"], sols["picard"]
+    assert np.abs(newton.evaluate(x, 5.0) - prob.info["steady"](x)).max() < 1e-6  # steady closed form, N = 41
+    assert np.abs(newton.values - picard.values).max() < 1e-8  # same discrete problem, tolerance 1e-10
+    assert newton.newton_iterations < picard.picard_iterations  # Newton converges faster
+
+
+def test_nonconvergence_is_a_clear_error():
+    s = EFGSolver()
+    s.setup(get_problem("nonlinear-1d-c").with_(output_times=(0.1,)), 21, dt=0.05, max_iterations=1)
+    with pytest.raises(RuntimeError, match="did not converge"):
+        s.solve()
+
+
+# -- interface ---------------------------------------------------------------------------------
+def test_registry_parameters_and_support():
+    assert get_solver("efg") is EFGSolver
+    s = EFGSolver()
+    assert s.expected_order(get_problem("plate"), {}) == 2.0
+    assert s.expected_order(get_problem("plate"), {"basis": "quadratic"}) == 3.0
+    assert s.supports(unit_problem(3))[0] is False
+    with pytest.raises(ParameterError, match="weight"):
+        s.setup(unit_problem(1), 11, weight="spline")
+    with pytest.raises(ParameterError, match="d_max"):
+        s.setup(unit_problem(1), 11, d_max=0.5)
