@@ -4,7 +4,7 @@ import numpy as np
 
 
 def test_dolfinx_installed_and_working():
-    import dolfinx_solver  # noqa: F401  (must come before dolfinx)
+    import dolfinx_solver  # noqa: F401, I001  (must come before dolfinx)
     import dolfinx
     import ufl
     from dolfinx import fem, mesh
