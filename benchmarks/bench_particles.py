@@ -4,16 +4,21 @@
    Laplacian) for 1e4, 1e5 and 1e6 particles, each in a fresh process so that its peak
    memory (``ru_maxrss``) is its own; the ratios of successive times show the scaling
    (10 is linear in N).
-2. One explicit Euler step (the fused ``u <- (I + dt L) u + dt c``) at 81 x 81 and
-   1001 x 1001 against the memory-traffic bound: the bytes the step must move (matrix and
-   vectors) over a triad bandwidth (BLAS ``daxpy``, 24 bytes per element) measured in this
-   run, for a working set of the step's own size (cache-resident at 81 x 81) and for one
-   far beyond the caches (DRAM).
+2. One explicit Euler step at 81 x 81 and 1001 x 1001, for both backends (``scipy``: the
+   fused ``u <- (I + dt L) u + dt c``, one call per step; ``numba``: the compiled kernel of
+   :mod:`methods.particles.kernels_numba`, all steps in one call) against the
+   memory-traffic bound: the bytes the step must move (its operator's storage and four
+   vectors) over a triad bandwidth (BLAS ``daxpy``, 2 threads, 24 bytes per element)
+   measured in this run, alternately with the kernel, for a working set of the step's own
+   size (cache-resident at 81 x 81) and for one far beyond the caches (DRAM).
 3. The plate, 81 x 81, h = 1.1 dx, dt = 1e-5, to t = 0.5 (50 000 steps): ``fo-ssph``'s
-   solve against a plain scipy loop ``T = T + dt * (L @ T + c)`` on the same operator, with
-   the paper's 3.8 s (Table 3, other hardware, end time unknown) beside it.
+   solve with each backend against a plain scipy loop ``T = T + dt * (L @ T + c)`` on the
+   same operator (``+ c``: the plate's Dirichlet values, so that the loop gives the same
+   field), best of 3 alternating, with the paper's 3.8 s (Table 3, other hardware, end time
+   unknown) beside it.
 
-The machine is shared: wall times vary from run to run; CPU times are printed beside them.
+``python benchmarks/bench_particles.py [1|2|3 ...]`` runs only the sections named. The
+machine is shared: wall times vary from run to run (best of several is printed).
 """
 
 from __future__ import annotations
@@ -87,69 +92,122 @@ def plate_operator(N: int):
     return solver
 
 
-def step_cost(N: int, steps: int) -> dict:
-    from methods.particles.integrators import FusedStep
+def _best(run, repeats: int = 3) -> float:
+    """Best wall time of ``repeats`` calls of ``run()``."""
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def step_cost(N: int, steps: int, repeats: int = 5) -> dict:
+    """Seconds per explicit Euler step (best of ``repeats`` blocks of ``steps`` steps, a block
+    about as long as a triad measurement) for both backends, the bytes each moves per step,
+    and triad bandwidths measured alternately with the kernels."""
+    from methods.particles.integrators import FusedStep, compiled_euler
 
     solver = plate_operator(N)
     L, c = solver.system.L, solver.system.c(0.0)
     dt = 1e-7
+    u0 = np.zeros(L.shape[0])
+    # scipy: the fused u <- (I + dt L) u + dt c, one call per step
     F = FusedStep(L, dt)
-    u = np.zeros(L.shape[0])
+    state = {"u": u0.copy(), "buf": np.empty_like(u0)}
     b = dt * c
-    buf = np.empty_like(u)
-    F(u, b, buf)  # warm
-    best = np.inf
-    for _ in range(5):
-        t = time.perf_counter()
+
+    def scipy_steps() -> None:
+        u, buf = state["u"], state["buf"]
         for _ in range(steps):
             F(u, b, buf)
             u, buf = buf, u
-        best = min(best, (time.perf_counter() - t) / steps)
-    t = time.perf_counter()
-    for _ in range(max(1, steps // 2)):
-        u = u + dt * (L @ u + c)
-    plain = (time.perf_counter() - t) / max(1, steps // 2)
-    working_set = F.bytes_moved
-    bw_cache = triad_bandwidth(max(1000, working_set // 24))
-    bw_dram = triad_bandwidth(1 << 25)
-    return {
-        "N": N, "n": L.shape[0], "nnz": int(L.nnz), "format": F.format, "bytes": working_set,
-        "step_s": best, "plain_step_s": plain,
-        "bound_cache_s": working_set / bw_cache, "bound_dram_s": working_set / bw_dram,
-        "bw_cache_GBs": bw_cache / 1e9, "bw_dram_GBs": bw_dram / 1e9,
-    }
+        state["u"], state["buf"] = u, buf
+
+    # numba: all the steps in one call of the compiled kernel
+    E = compiled_euler(solver.system)
+    E.warm()
+    stepper = E.stepper(u0)
+    stepper.advance(c, dt, 4 * steps)  # let the thread chooser time both counts
+
+    def numba_steps() -> None:
+        stepper.advance(c, dt, steps)
+
+    def plain_steps() -> None:
+        u = u0
+        for _ in range(max(1, steps // 2)):
+            u = u + dt * (L @ u + c)
+
+    scipy_steps()
+    out = {"N": N, "n": L.shape[0], "nnz": int(L.nnz), "steps": steps}
+    bw_ws = {}
+    for name, run, op in (("scipy", scipy_steps, F), ("numba", numba_steps, E)):
+        ws = op.bytes_moved
+        best, bw = np.inf, 0.0
+        for _ in range(repeats):  # alternate kernel and triad so both see the same load
+            best = min(best, _best(run, 3) / steps)
+            bw = max(bw, triad_bandwidth(max(1000, ws // 24), repeats=3))
+        bw_ws[name] = bw
+        out[name] = {"format": op.format, "bytes": ws, "step_s": best, "bw_ws_GBs": bw / 1e9, "bound_ws_s": ws / bw}
+    out["plain_step_s"] = _best(plain_steps, repeats) / max(1, steps // 2)
+    bw_dram = max(triad_bandwidth(1 << 25, repeats=3) for _ in range(repeats))
+    out["bw_dram_GBs"] = bw_dram / 1e9
+    for name in ("scipy", "numba"):
+        out[name]["bound_dram_s"] = out[name]["bytes"] / bw_dram
+    out["threads"] = dict(E.threads.per_step)
+    return out
 
 
-def plate_run(repeats: int = 2) -> dict:
-    """The solver's solve and the plain loop, alternately ``repeats`` times (best of each)."""
+def plate_run(repeats: int = 3) -> dict:
+    """The solver's solve (both backends) and the plain loop, alternately ``repeats`` times
+    (best of each)."""
     from comparison import get_problem, get_solver
 
     problem = get_problem("plate").with_(output_times=(0.05, 0.1, 0.5))
     dt = 1e-5
-    solve_s, plain_s = [], []
+    times: dict[str, list[float]] = {"numba": [], "scipy": [], "plain": []}
+    info: dict = {}
     for _ in range(repeats):
-        solver = get_solver("fo-ssph")()
-        t0 = time.perf_counter()
-        solver.setup(problem, 81, h_factor=1.1, dt=dt)
-        t1 = time.perf_counter()
-        sol = solver.solve()
-        solve_s.append(time.perf_counter() - t1)
+        for backend in ("numba", "scipy"):
+            solver = get_solver("fo-ssph")()
+            t0 = time.perf_counter()
+            solver.setup(problem, 81, h_factor=1.1, dt=dt, backend=backend)
+            t1 = time.perf_counter()
+            sol = solver.solve()
+            times[backend].append(time.perf_counter() - t1)
+            info[backend] = {"setup_s": t1 - t0, "jit_s": solver.jit_seconds, "sol": sol,
+                             "format": sol.counters.get("backend")}
         L, c = solver.system.L, solver.system.c(0.0)
         T = np.zeros(L.shape[0])
         t3 = time.perf_counter()
         for _ in range(50_000):
             T = T + dt * (L @ T + c)
-        plain_s.append(time.perf_counter() - t3)
+        times["plain"].append(time.perf_counter() - t3)
+    sol = info["numba"]["sol"]
     centre = {t: float(sol.evaluate(np.array([[0.5], [0.5]]), t)[0]) for t in problem.output_times}
-    return {"setup_s": t1 - t0, "solve_s": min(solve_s), "plain_s": min(plain_s), "steps": sol.counters["steps"],
-            "centre": centre, "plain_vs_solver_max_diff": float(np.abs(T - sol.at(0.5)[solver.free]).max())}
+    return {
+        "solve_s": {k: min(v) for k, v in times.items()}, "all_s": times, "steps": sol.counters["steps"],
+        "setup": {k: (v["setup_s"], v["jit_s"], v["format"]) for k, v in info.items()}, "centre": centre,
+        "plain_vs_numba_max_diff": float(np.abs(T - sol.at(0.5)[solver.free]).max()),
+        "numba_vs_scipy_max_diff": float(np.abs(sol.values - info["scipy"]["sol"].values).max()),
+    }
 
 
 def main() -> None:
     if len(sys.argv) == 3 and sys.argv[1] == "--assemble":
         print(json.dumps(assemble(int(sys.argv[2]))))
         return
+    sections = set(sys.argv[1:]) or {"1", "2", "3"}
     print(f"particle benchmarks on {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
+    if "1" in sections:
+        assembly()
+    if "2" in sections:
+        step_costs()
+    if "3" in sections:
+        plate()
+
+
+def assembly() -> None:
     print("\n1. 2D FO-SSPH operator assembly (particles + neighbours + corrected gradient + L = sum G P G)")
     rows = []
     for N in (101, 317, 1001):
@@ -165,22 +223,39 @@ def main() -> None:
         prev = r["total_s"]
     print("   (ratio: time over the previous row's, for 10x the particles; 10 = linear. Target: 1e6 in <= 10 s, <= 4 GiB)")
 
-    print("\n2. explicit Euler step vs the memory-traffic bound (bytes moved / triad bandwidth)")
-    for N, steps in ((81, 2000), (1001, 10)):
-        r = step_cost(N, steps)
-        print(f"   {N}x{N}: n={r['n']} nnz={r['nnz']} format={r['format']} bytes/step={r['bytes'] / 1e6:.2f} MB")
-        print(f"      step {r['step_s'] * 1e3:.3f} ms; plain scipy step {r['plain_step_s'] * 1e3:.3f} ms "
-              f"(ratio fused/plain {r['step_s'] / r['plain_step_s']:.2f})")
-        print(f"      bound at the step's working set ({r['bw_cache_GBs']:.1f} GB/s): {r['bound_cache_s'] * 1e3:.3f} ms"
-              f" -> step/bound {r['step_s'] / r['bound_cache_s']:.2f}")
-        print(f"      bound at DRAM bandwidth ({r['bw_dram_GBs']:.1f} GB/s): {r['bound_dram_s'] * 1e3:.3f} ms"
-              f" -> step/bound {r['step_s'] / r['bound_dram_s']:.2f}   (target <= 1.5)")
 
+def step_costs() -> None:
+    print("\n2. explicit Euler step vs the memory-traffic bound (bytes moved / triad bandwidth)")
+    print("   triad: BLAS daxpy (2 threads), 24 bytes per element, at the step's working set and far beyond the caches;")
+    print("   kernel and triad timed alternately, best of 15 (5 rounds of 3)")
+    for N, steps in ((81, 200), (1001, 1)):
+        r = step_cost(N, steps)
+        print(f"   {N}x{N}: n={r['n']} nnz={r['nnz']}; DRAM triad {r['bw_dram_GBs']:.1f} GB/s; "
+              f"plain scipy step {r['plain_step_s'] * 1e3:.3f} ms")
+        for name in ("scipy", "numba"):
+            q = r[name]
+            print(f"      {name:5s} ({q['format']:11s}) {q['bytes'] / 1e6:8.2f} MB/step  step {q['step_s'] * 1e3:8.3f} ms"
+                  f" | triad at working set {q['bw_ws_GBs']:6.1f} GB/s: bound {q['bound_ws_s'] * 1e3:7.3f} ms, "
+                  f"step/bound {q['step_s'] / q['bound_ws_s']:5.2f} | DRAM bound {q['bound_dram_s'] * 1e3:7.3f} ms,"
+                  f" step/bound {q['step_s'] / q['bound_dram_s']:5.2f}")
+        th = ", ".join(f"{k} thread(s) {v * 1e3:.3f} ms" for k, v in sorted(r["threads"].items()))
+        print(f"      (target: step/bound <= 1.5; numba's last step time per thread count: {th})")
+
+
+
+def plate() -> None:
     print("\n3. plate 81x81, h = 1.1 dx, explicit Euler, dt = 1e-5, to t = 0.5")
     r = plate_run()
-    print(f"   fo-ssph: setup {r['setup_s']:.3f} s, solve {r['solve_s']:.2f} s, {r['steps']} steps (best of 2, alternating)")
-    print(f"   plain scipy loop T = T + dt*(L@T + c), same operator: {r['plain_s']:.2f} s "
-          f"(solver/plain {r['solve_s'] / r['plain_s']:.2f}; target <= 0.5; max difference {r['plain_vs_solver_max_diff']:.1e})")
+    plain = r["solve_s"]["plain"]
+    for backend in ("numba", "scipy"):
+        setup_s, jit_s, fmt = r["setup"][backend]
+        print(f"   fo-ssph backend={backend:5s} ({fmt}): setup {setup_s:.3f} s (jit {jit_s:.3f} s), solve "
+              f"{r['solve_s'][backend]:.2f} s, {r['steps']} steps -> solve/plain {r['solve_s'][backend] / plain:.3f}")
+    print(f"   plain scipy loop T = T + dt*(L@T + c), same operator: {plain:.2f} s   (target: numba solve/plain <= 0.5)")
+    print("   best of 3, alternating; all times: "
+          + "; ".join(f"{k} " + " ".join(f"{x:.2f}" for x in v) for k, v in r["all_s"].items()))
+    print(f"   max difference plain vs numba {r['plain_vs_numba_max_diff']:.1e}, numba vs scipy "
+          f"{r['numba_vs_scipy_max_diff']:.1e}")
     print(f"   paper (Table 3, other hardware, end time unknown): {PAPER_TABLE3_81} s")
     for t, v in r["centre"].items():
         print(f"   centre T({t:g}) = {v:.3f}   paper {TABLE2[t]:.2f}   diff {v - TABLE2[t]:+.3f}")

@@ -128,3 +128,86 @@ def test_implicit_methods_need_a_linear_system() -> None:
         integrate(s, np.ones(1), np.array([1.0]), "theta", dt=0.1)
     with pytest.raises(ParameterError, match="'leapfrog'"):
         integrate(s, np.ones(1), np.array([1.0]), "leapfrog", dt=0.1)
+
+
+# -- the numba backend -----------------------------------------------------------------------
+def _plain_euler(L: sparse.spmatrix, c: np.ndarray, u: np.ndarray, h: float, steps: int) -> np.ndarray:
+    for _ in range(steps):
+        u = u + h * (L @ u + c)
+    return u
+
+
+@pytest.mark.parametrize("fill", [1.5, 0.0])  # blocked diagonals, CSR
+@pytest.mark.parametrize("steps", [0, 1, 6, 7])  # even and odd: the state alternates between two buffers
+def test_compiled_euler_is_the_plain_euler_loop(fill: float, steps: int) -> None:
+    kn = pytest.importorskip("methods.particles.kernels_numba")
+    L = sparse.csr_matrix(_laplacian_1d(300) + sparse.diags([0.5, 0.25], [-40, 37], shape=(300, 300)))
+    c = np.cos(np.arange(300.0))
+    u0 = np.random.default_rng(2).random(300)
+    E = kn.CompiledEuler(L, dia_fill=fill, block=64)
+    assert E.format == ("dia" if fill else "csr")
+    ref = _plain_euler(L, c, u0, 1e-6, steps)
+    # same products added in the same order from zero (FMA rounding aside): a few ulp per step
+    assert np.abs(E.run(u0, c, 1e-6, steps) - ref).max() <= 1e-14 * np.abs(ref).max()
+    st = E.stepper(u0)
+    st.advance(c, 1e-6, steps)
+    st.advance(c, 1e-6, 3)
+    ref3 = _plain_euler(L, c, ref, 1e-6, 3)
+    assert np.abs(st.value() - ref3).max() <= 1e-14 * np.abs(ref3).max()
+
+
+def test_thread_chooser_keeps_the_faster_count_and_retries_the_other() -> None:
+    kn = pytest.importorskip("methods.particles.kernels_numba")
+    ch = kn.ThreadChooser(threads=2)
+    speed = {2: 1e-3, 1: 1e-4}  # two threads ten times slower (a core taken by another process)
+    picks = []
+    for _ in range(200):
+        nt = ch.pick()
+        picks.append(nt)
+        ch.record(nt, speed[nt])
+    assert picks[:2] == [2, 1]  # each count timed once first
+    assert ch.best() == 1 and ch.chunk(1) == 100  # 10 ms of steps at 1e-4 s per step
+    tries = picks[2:].count(2)
+    assert 1 <= tries <= 8  # retried, with the interval doubling while it loses (4, 8, ... 64)
+
+
+def _solve(problem: str, N: int, backend: str, **params):
+    from comparison import get_problem, get_solver
+
+    solver = get_solver("fo-ssph")()
+    solver.setup(get_problem(problem).with_(output_times=(0.002, 0.005)), N, backend=backend, **params)
+    return solver, solver.solve()
+
+
+@pytest.mark.parametrize("problem, N", [("plate", 41), ("slab-1d", 101), ("neumann-1d", 51)])
+def test_numba_backend_gives_the_scipy_values(problem: str, N: int) -> None:
+    pytest.importorskip("numba")
+    s_nb, nb = _solve(problem, N, "numba")
+    _, sp = _solve(problem, N, "scipy")
+    assert nb.counters["backend"].startswith("numba")
+    assert nb.counters["steps"] == sp.counters["steps"]
+    scale = np.abs(sp.values).max()
+    # scipy steps with I + dt L (other rounding); 500 steps of round-off stay far below 1e-12
+    assert np.abs(nb.values - sp.values).max() <= 1e-12 * scale
+    assert s_nb.jit_seconds > 0.0  # the kernel was compiled (or loaded) inside setup's jit()
+
+
+def test_numba_backend_with_a_time_dependent_affine_part() -> None:
+    pytest.importorskip("numba")
+    L = _laplacian_1d(40)
+    rhs_c = lambda t: np.sin(50.0 * t) * np.linspace(0.0, 1.0, 40)  # noqa: E731
+    s = SemiDiscrete(n=40, rhs=lambda t, u: L @ u + rhs_c(t), L=L, affine=rhs_c, affine_constant=False,
+                     stability_operator=L)
+    u0 = np.sin(np.linspace(0, 3, 40))
+    times = np.array([0.01055, 0.03])  # not multiples of dt: a short last step in each interval
+    nb, rep = integrate(s, u0, times, "euler", dt=1e-4, backend="numba")
+    sp, _ = integrate(s, u0, times, "euler", dt=1e-4, backend="scipy")
+    assert rep.steps == 301 and rep.counters["backend"].startswith("numba")
+    # c(t) at the start of each step on both paths: the same arithmetic
+    assert np.abs(nb - sp).max() <= 1e-13 * np.abs(sp).max()
+
+
+def test_unknown_backend_is_refused() -> None:
+    s = _system(_laplacian_1d(5), np.zeros(5))
+    with pytest.raises(ParameterError, match="'cuda'"):
+        integrate(s, np.ones(5), np.array([0.01]), "euler", dt=1e-4, backend="cuda")

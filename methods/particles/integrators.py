@@ -10,10 +10,13 @@ sources), constant or a function of ``t``. :func:`integrate` marches to the outp
 exactly (the last step before an output time is shortened when ``dt`` does not divide
 the interval) with one of
 
-* ``euler``: explicit Euler (the paper's). For a linear system with constant affine part
-  a step is one fused sparse mat-vec ``u <- (I + dt L) u + dt c`` into a preallocated
-  buffer (scipy's compiled ``dia_matvec`` or ``csr_matvec`` kernel, no temporaries;
-  see :class:`FusedStep`).
+* ``euler``: explicit Euler (the paper's). For a linear system, ``backend="numba"`` (the
+  default when numba is importable) runs the steps between two output times in one call
+  of a compiled kernel, one pass over the operator per step, parallel over rows
+  (:mod:`.kernels_numba`; with a time-dependent affine part one call per step with
+  ``c(t)``); ``backend="scipy"`` makes a step one fused sparse mat-vec
+  ``u <- (I + dt L) u + dt c`` into a preallocated buffer (scipy's compiled ``dia_matvec``
+  or ``csr_matvec`` kernel, no temporaries; see :class:`FusedStep`).
 * ``rk4``: the classical fourth-order Runge-Kutta method.
 * ``theta``: the theta method (``theta = 1`` backward Euler, ``1/2`` Crank-Nicolson),
   linear only, ``I - theta dt L`` factorised once by sparse LU per step size.
@@ -28,6 +31,7 @@ unset they take ``safety`` times that limit.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import warnings
 from collections.abc import Callable
@@ -46,6 +50,29 @@ FloatArray = npt.NDArray[np.float64]
 
 INTEGRATORS: tuple[str, ...] = ("euler", "rk4", "theta", "exponential")
 EXPLICIT: tuple[str, ...] = ("euler", "rk4")
+BACKENDS: tuple[str, ...] = ("numba", "scipy")
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (without importing it)."""
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):
+        return False
+
+
+#: ``"numba"`` when numba is importable, else ``"scipy"``
+DEFAULT_BACKEND: str = "numba" if numba_available() else "scipy"
+
+
+def check_backend(backend: str | None) -> str:
+    """``backend`` resolved (None: :data:`DEFAULT_BACKEND`), or a ParameterError naming it."""
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in BACKENDS:
+        raise ParameterError(f"backend={backend!r} is not one of {', '.join(map(repr, BACKENDS))}")
+    if backend == "numba" and not numba_available():
+        raise ParameterError("backend='numba' needs the Python module 'numba'; use backend='scipy'")
+    return backend
 
 
 @dataclass(eq=False)
@@ -76,6 +103,8 @@ class SemiDiscrete:
     affine: FloatArray | Callable[[float], FloatArray] | None = None
     affine_constant: bool = True
     stability_operator: sparse.spmatrix | None = None
+    #: the compiled explicit-Euler operator (:func:`compiled_euler`), built on first use
+    compiled: Any = None
 
     @property
     def is_linear(self) -> bool:
@@ -243,6 +272,20 @@ class FusedStep:
         return out
 
 
+def compiled_euler(system: SemiDiscrete) -> Any:
+    """The :class:`~.kernels_numba.CompiledEuler` of a linear ``system``'s ``L``, built once and
+    kept on the system (numba is imported here, not before). Call its ``warm()`` inside a
+    solver's ``with self.jit():`` so that compiling (or loading the cached machine code)
+    counts as JIT time."""
+    if system.L is None:
+        raise ValueError("compiled_euler needs a linear system (L is None)")
+    if system.compiled is None:
+        from .kernels_numba import CompiledEuler
+
+        system.compiled = CompiledEuler(system.L)
+    return system.compiled
+
+
 def integrate(
     system: SemiDiscrete,
     u0: FloatArray,
@@ -253,6 +296,7 @@ def integrate(
     allow_unstable: bool = False,
     safety: float = 0.8,
     on_output: Callable[[int, float, FloatArray], None] | None = None,
+    backend: str | None = None,
 ) -> tuple[FloatArray, StepReport]:
     """March ``system`` from ``u0`` at ``t = 0`` to every time in ``times``.
 
@@ -264,7 +308,7 @@ def integrate(
     Raises
     ------
     ParameterError
-        For an unknown method, a non-positive ``dt``, a ``dt`` above the explicit
+        For an unknown method or backend, a non-positive ``dt``, a ``dt`` above the explicit
         stability limit (unless ``allow_unstable``), or an implicit method on a
         nonlinear system.
     """
@@ -272,6 +316,7 @@ def integrate(
         raise ParameterError(f"time_integrator={method!r} is not one of {', '.join(map(repr, INTEGRATORS))}")
     if dt is not None and not dt > 0:
         raise ParameterError(f"dt={dt!r} must be positive")
+    backend = check_backend(backend)
     if method in ("theta", "exponential") and not system.is_linear:
         raise ParameterError(f"time_integrator={method!r} needs a linear problem (constant k); use 'euler' or 'rk4'")
     if method == "theta" and not 0.0 <= theta <= 1.0:
@@ -305,9 +350,26 @@ def integrate(
     steps = 0
 
     if method == "euler":
-        if system.is_linear and system.affine_constant:
+        if system.is_linear and backend == "numba":
+            stepper = compiled_euler(system).stepper(u)
+            report.counters["backend"] = "numba-" + system.compiled.format
+            c = system.c(0.0) if system.affine_constant else None
+            for k, (t, full, last) in enumerate(_intervals(times, 0.0, dt)):
+                if abs(last - dt) <= 1e-9 * dt:
+                    full, last = full + 1, 0.0
+                if c is not None:  # all full steps of the interval in one call
+                    stepper.advance(c, dt, full)
+                else:
+                    for s in range(full):
+                        stepper.advance(system.c(t + s * dt), dt, 1)
+                if last > 0.0:
+                    stepper.advance(c if c is not None else system.c(t + full * dt), last, 1)
+                steps += full + (last > 0.0)
+                values[k] = stepper.value()
+        elif system.is_linear and system.affine_constant:
             L, c = system.L, system.c(0.0)
             fused = FusedStep(L, dt)
+            report.counters["backend"] = "scipy-" + fused.format
             b = dt * c
             buf = np.empty_like(u)
             for k, (_, full, last) in enumerate(_intervals(times, 0.0, dt)):

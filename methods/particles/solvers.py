@@ -21,7 +21,10 @@ Boundary conditions
   vanish for the linear field with that normal derivative.
 
 Linear problems are one sparse operator ``L`` on the free particles plus an affine
-vector, so an explicit Euler step is a single fused sparse mat-vec.
+vector, so an explicit Euler step is a single fused sparse mat-vec: with
+``backend="numba"`` (the default when numba is installed) a compiled kernel runs all the
+steps between two output times in one call (compiled in ``setup``, counted as ``jit_s``);
+``backend="scipy"`` steps with scipy's kernels.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
 
 from . import operators as ops
-from .integrators import INTEGRATORS, SemiDiscrete, integrate
+from .integrators import BACKENDS, DEFAULT_BACKEND, INTEGRATORS, SemiDiscrete, check_backend, compiled_euler, integrate
 from .kernels import KERNELS, get_kernel
 from .neighbours import Pairs, find_pairs
 from .particleset import DISTRIBUTIONS, VOLUMES, particle_set
@@ -57,12 +60,14 @@ COMMON_PARAMETERS: dict[str, Any] = {
     "time_integrator": "euler",
     "theta": 1.0,
     "allow_unstable": False,
+    "backend": DEFAULT_BACKEND,
 }
 COMMON_CHOICES: dict[str, tuple[Any, ...]] = {
     "kernel": KERNELS,
     "distribution": DISTRIBUTIONS,
     "volume": VOLUMES,
     "time_integrator": INTEGRATORS,
+    "backend": BACKENDS,
 }
 
 
@@ -126,6 +131,10 @@ class ParticleSolver(Solver):
             raise ParameterError(f"{self.name}: gamma={p['gamma']!r} must be in [0, 1)")
         if p["dt"] is not None and not p["dt"] > 0:
             raise ParameterError(f"{self.name}: dt={p['dt']!r} must be positive (or None for a stable step)")
+        try:
+            check_backend(p["backend"])
+        except ParameterError as err:
+            raise ParameterError(f"{self.name}: {err}") from None
         if p["time_integrator"] in ("theta", "exponential") and not problem.is_linear:
             raise ParameterError(
                 f"{self.name}: time_integrator={p['time_integrator']!r} needs a constant conductivity; "
@@ -153,6 +162,10 @@ class ParticleSolver(Solver):
         self.rho_c = problem.material.heat_capacity
         self.discretise()
         self.system = self._semi_discrete()
+        if p["time_integrator"] == "euler" and p["backend"] == "numba" and self.system.is_linear:
+            stepper = compiled_euler(self.system)  # the operator's layout: setup time
+            with self.jit():  # compiling, or loading the cached machine code
+                stepper.warm()
 
     def solve(self) -> Solution:
         problem, p = self.problem, self.params
@@ -160,7 +173,8 @@ class ParticleSolver(Solver):
         u0 = T0[self.free]
         times = np.asarray(problem.output_times)
         uvals, report = integrate(
-            self.system, u0, times, p["time_integrator"], p["dt"], p["theta"], p["allow_unstable"]
+            self.system, u0, times, p["time_integrator"], p["dt"], p["theta"], p["allow_unstable"],
+            backend=p["backend"],
         )
         values = np.empty((times.size, self.ps.n))
         for k, t in enumerate(times):
