@@ -43,7 +43,7 @@ RUN_COLUMNS = [
     "run_id", "problem", "solver", "resolution", "params", "n_points", "status", "message",
     "setup_s", "solve_s", "jit_s", "total_s", "steps", "max_error", "l2_error", "versions", "host",
 ]
-EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version"]
+EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version", "output_times"]
 VALUE_COLUMNS = ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]
 EXTRA_VALUE_COLUMNS = ["kind", "s"]
 STATUSES = ("ok", "skipped", "unavailable", "error", "diverged", "timeout")
@@ -239,7 +239,8 @@ def run_job(job: Job) -> RunResult:
     row: dict[str, Any] = {c: None for c in RUN_COLUMNS + EXTRA_RUN_COLUMNS}
     row.update(problem=problem.name, solver=job.solver, resolution=int(job.resolution),
                params=job.params_json, versions=library_versions(), host=socket.gethostname(),
-               dx=problem.domain.spacing(job.resolution), steps=None, n_points=None)
+               dx=problem.domain.spacing(job.resolution), steps=None, n_points=None,
+               output_times=json.dumps(list(problem.output_times)))
     values: list[dict[str, Any]] = []
     fields: dict[str, np.ndarray] = {}
     cls = job.solver_class

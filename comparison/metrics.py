@@ -64,5 +64,6 @@ def observed_order(h: npt.ArrayLike, e: npt.ArrayLike) -> OrderFit:
         return OrderFit(math.nan, math.nan, (), int(h.size))
     A = np.stack([np.ones_like(h), np.log(h)], axis=1)
     (logC, alpha), *_ = np.linalg.lstsq(A, np.log(e), rcond=None)
-    pair = tuple(float(np.log(e[i] / e[i + 1]) / np.log(h[i] / h[i + 1])) for i in range(h.size - 1))
+    pair = tuple(float(np.log(e[i] / e[i + 1]) / np.log(h[i] / h[i + 1])) if h[i] != h[i + 1] else math.nan
+                 for i in range(h.size - 1))
     return OrderFit(float(alpha), float(np.exp(logC)), pair, int(h.size))

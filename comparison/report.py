@@ -62,10 +62,6 @@ def run_labels(runs: pd.DataFrame) -> pd.Series:
     return labels
 
 
-def _params_without_resolution(runs: pd.DataFrame) -> pd.Series:
-    return runs["problem"] + "|" + runs["solver"] + "|" + runs["params"].fillna("")
-
-
 # -- convergence -----------------------------------------------------------------------------
 def convergence_table(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFrame:
     """Observed orders per problem, solver and parameter set, with the expected order and a verdict."""
@@ -75,7 +71,9 @@ def convergence_table(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFr
         return pd.DataFrame(columns=["problem", "solver", "label", "params", "resolutions", "expected",
                                      "alpha", "C", "pairwise", "verdict"])
     ok["label"] = run_labels(ok)
-    for (problem, solver, params), g in ok.groupby(["problem", "solver", "params"], sort=False):
+    ok["output_times"] = ok["output_times"].fillna("") if "output_times" in ok else ""
+    # one fit per problem variant: the same parameters at other output times are another study
+    for (problem, solver, params, _), g in ok.groupby(["problem", "solver", "params", "output_times"], sort=False):
         if g["resolution"].nunique() < 2:
             continue
         g = g.sort_values("resolution")
