@@ -3,8 +3,8 @@
 1. The ``plate`` on 81 x 81 nodes to t = 0.5 s, backward Euler, dt = 1e-4, set-up
    included: wall times of ``setup`` and ``solve``, the centre temperature against the exact
    one, and the paper's EFG time (Table 3: 1223.322 s for 81 x 81, end time and machine
-   not readable) for context. The comparison with ``fem-dolfinx`` on the same nodes and dt
-   belongs to the cross-method benchmark.
+   not readable) for context; then ``fem-dolfinx`` P1 on the same nodes and dt in the same
+   run (after its JIT), and the ratio EFG / FEM (issue 5: at most 10).
 2. Set-up time (neighbours, MLS shape functions, VCI, sparse assembly, constraints) from
    21 x 21 to 321 x 321 nodes, with the ratios between successive sizes: linear in the
    number of nodes means a time ratio close to the node ratio (about 4).
@@ -27,7 +27,7 @@ PAPER_EFG_81_SECONDS = 1223.322  # [J11] Table 3, EFG, N = 81 x 81
 CENTRE = np.array([[0.5], [0.5]])
 
 
-def plate_run(resolution: int = 81, dt: float = 1e-4, t_end: float = 0.5) -> None:
+def plate_run(resolution: int = 81, dt: float = 1e-4, t_end: float = 0.5) -> float:
     problem = get_problem("plate")
     times = tuple(t for t in problem.output_times if t <= t_end)
     problem = problem.with_(output_times=times)
@@ -48,6 +48,24 @@ def plate_run(resolution: int = 81, dt: float = 1e-4, t_end: float = 0.5) -> Non
           f"({c['steps']} steps, {c['dofs']} nodes, {c['multipliers']} multipliers, nnz(M) {c['nnz']}, "
           f"{c['factorizations']} factorisation(s))")
     print(f"  paper (Table 3, EFG, 81 x 81, end time not readable, dense solves): {PAPER_EFG_81_SECONDS:.1f} s")
+    return t2 - t0
+
+
+def fem_run(resolution: int, dt: float, t_end: float) -> float:
+    """fem-dolfinx P1 quadrilaterals on the same nodes and dt, set-up included, JIT excluded."""
+    from methods.fem_dolfinx import FemDolfinx
+
+    problem = get_problem("plate")
+    problem = problem.with_(output_times=tuple(t for t in problem.output_times if t <= t_end))
+    warm = FemDolfinx()
+    warm.setup(problem.with_(output_times=(dt,)), resolution, dt=dt)  # compiles the forms once
+    solver = FemDolfinx()
+    t0 = time.perf_counter()
+    solver.setup(problem, resolution, dt=dt, theta=1.0, degree=1)
+    solver.solve()
+    seconds = time.perf_counter() - t0 - solver.jit_seconds
+    print(f"  fem-dolfinx P1, same nodes and dt, set-up included (JIT excluded): {seconds:.2f} s")
+    return seconds
 
 
 def setup_scaling(resolutions: tuple[int, ...]) -> None:
@@ -75,12 +93,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="41 x 41 plate to t = 0.1; sizes up to 161")
     parser.add_argument("--sizes", default=None, help="comma-separated resolutions for the set-up scaling")
     args = parser.parse_args()
-    if args.quick:
-        plate_run(41, 1e-4, 0.1)
-        sizes = (21, 41, 81, 161)
-    else:
-        plate_run(81, 1e-4, 0.5)
-        sizes = (21, 41, 81, 161, 321)
+    n, t_end = (41, 0.1) if args.quick else (81, 0.5)
+    efg = plate_run(n, 1e-4, t_end)
+    fem = fem_run(n, 1e-4, t_end)
+    print(f"  ratio efg / fem-dolfinx: {efg / fem:.2f} (issue 5: at most 10)")
+    sizes = (21, 41, 81, 161) if args.quick else (21, 41, 81, 161, 321)
     if args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     setup_scaling(sizes)
