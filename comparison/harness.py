@@ -138,17 +138,21 @@ def problem_fingerprint(problem: Problem) -> str:
 
 
 def code_version(cls: type[Solver]) -> str:
-    """A hash of the solver's source: its module, and its whole package below ``methods``."""
+    """A hash of the solver's source: the modules of its class and of its base classes
+    (the framework's own excepted), and the whole package of a method package below ``methods``."""
     h = hashlib.sha256(HARNESS_VERSION.encode())
-    module = sys.modules.get(cls.__module__)
-    files: list[Path] = []
-    path = getattr(module, "__file__", None)
-    if path:
+    files: set[Path] = set()
+    for klass in cls.__mro__:
+        name = klass.__module__
+        if name == "builtins" or name.split(".")[0] in {"comparison", "abc"}:
+            continue
+        path = getattr(sys.modules.get(name), "__file__", None)
+        if not path:
+            continue
         p = Path(path)
-        package = cls.__module__.rsplit(".", 1)[0] if "." in cls.__module__ else ""
-        nested = bool(package) and package != "methods"  # a method package: hash all of it
-        files = sorted(p.parent.glob("*.py")) if nested else [p]
-    for f in files:
+        package = name.rsplit(".", 1)[0] if "." in name else ""
+        files.update(p.parent.glob("*.py") if package and package != "methods" else [p])
+    for f in sorted(files):
         h.update(f.read_bytes())
     if not files:
         with contextlib.suppress(OSError, TypeError):

@@ -69,16 +69,12 @@ import numpy.typing as npt
 from comparison.problem import Box, Dirichlet, Problem
 from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
-from comparison.solver import ParameterError, Solver
+from comparison.solver import ParameterError
+
+from .fem_common import CELL_CHOICES, CELLS, LagrangeFem
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Cells that fit each dimension; the first is the default for ``cell="auto"``.
-CELLS: dict[int, tuple[str, ...]] = {
-    1: ("interval",),
-    2: ("quadrilateral", "triangle"),
-    3: ("hexahedron", "tetrahedron"),
-}
 
 #: How triangles split the squares of the grid (``dolfinx.mesh.DiagonalType``).
 DIAGONALS: tuple[str, ...] = ("right", "left", "crossed", "left_right", "right_left")
@@ -286,7 +282,7 @@ class _ThetaSystem:
 
 
 @register_solver
-class FemDolfinx(Solver):
+class FemDolfinx(LagrangeFem):
     """DOLFINx 0.11 Lagrange P1/P2 with the theta scheme; Newton (SNES) for k(T); MPI-parallel.
 
     Parameters
@@ -328,7 +324,7 @@ class FemDolfinx(Solver):
     """
 
     name = "fem-dolfinx"
-    family = "fem"
+    positive = ("dt", "linear_tol", "nonlinear_tol")
     description = "DOLFINx 0.11 Lagrange P1/P2 FEM, theta scheme, Newton (SNES) for k(T), MPI"
     requires = ("dolfinx", "petsc4py", "mpi4py", "ufl")
     parameters = {
@@ -346,7 +342,7 @@ class FemDolfinx(Solver):
     }
     choices = {
         "degree": (1, 2),
-        "cell": ("auto", "interval", "triangle", "quadrilateral", "tetrahedron", "hexahedron"),
+        "cell": CELL_CHOICES,
         "diagonal": DIAGONALS,
         "linear_solver": ("lu", "cg"),
         "lu_package": ("auto", "petsc", "mumps", "superlu_dist"),
@@ -355,57 +351,30 @@ class FemDolfinx(Solver):
     @classmethod
     def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """The defaults merged with ``params``; also checks the ranges of the numbers."""
-        params = dict(params or {})
-        if "cell" in params and (params["cell"] is None or params["cell"] == "None"):
-            params["cell"] = "auto"
         p = super().resolve(params)
-        if not 0.0 <= p["theta"] <= 1.0:
-            raise ParameterError(
-                f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
-            )
-        for key in ("dt", "linear_tol", "nonlinear_tol"):
-            if not p[key] > 0:
-                raise ParameterError(f"{cls.name}: {key}={p[key]!r} must be positive")
-        if p["max_iterations"] < 1:
-            raise ParameterError(f"{cls.name}: max_iterations={p['max_iterations']!r} must be at least 1")
         if p["startup_steps"] < 0:
             raise ParameterError(f"{cls.name}: startup_steps={p['startup_steps']!r} must not be negative")
         return p
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
-        """Any 1D-3D box problem; k(T) must be expressible in UFL (arithmetic on T)."""
-        if problem.dim not in CELLS:
-            return False, f"{problem.dim}D domains are not supported"
-        cell = self.params.get("cell", "auto")
-        if cell not in ("auto", None) and cell not in CELLS[problem.dim]:
-            fits = ", ".join(CELLS[problem.dim])
-            return False, f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {fits})"
+        """Any 1D-3D box problem with a fitting ``cell``; k(T) must be expressible in UFL (arithmetic on T)."""
+        ok, reason = super().supports(problem)
+        if not ok:
+            return ok, reason
         if not problem.is_linear:
             reason = _ufl_conductivity_problem(problem)
             if reason:
                 return False, reason
         return True, None
 
-    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
-        """degree + 1 in L2 and at the nodes."""
-        return float(self.resolve(params)["degree"] + 1)
-
     # -- setup ---------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
-        p = self.resolve(params)
-        self.params = p
-        ok, reason = self.supports(problem)
-        if not ok:
-            raise ParameterError(f"{self.name}: {reason}")
-        if int(resolution) < 2:
-            raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
+        p = self.begin_setup(problem, resolution, params)
         import dolfinx_solver  # noqa: F401  (orders MPI ahead of the bindings)
         from dolfinx import fem
         from mpi4py import MPI
 
-        self.problem = problem
         self.comm = MPI.COMM_WORLD
-        self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
         package = p["lu_package"]
         self.lu_package = package if package != "auto" else ("petsc" if self.comm.size == 1 else "mumps")
         if self.lu_package == "petsc" and self.comm.size > 1:

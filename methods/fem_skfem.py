@@ -27,7 +27,7 @@ face and cell centres on quadrilaterals and hexahedra), so nodal values are the 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,16 +39,11 @@ import scipy.sparse.linalg as spla
 from comparison.problem import Box, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
-from comparison.solver import ParameterError, Solver
+
+from .fem_common import CELL_CHOICES, LagrangeFem
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Cells that fit each dimension; the first is the default for ``cell="auto"``.
-CELLS: dict[int, tuple[str, ...]] = {
-    1: ("interval",),
-    2: ("quadrilateral", "triangle"),
-    3: ("hexahedron", "tetrahedron"),
-}
 
 
 class ConvergenceError(RuntimeError):
@@ -205,7 +200,7 @@ class _Stepper:
 
 
 @register_solver
-class FemSkfem(Solver):
+class FemSkfem(LagrangeFem):
     """scikit-fem Lagrange P1/P2 with the theta scheme; Newton or Picard for k(T).
 
     Parameters
@@ -229,7 +224,6 @@ class FemSkfem(Solver):
     """
 
     name = "fem-skfem"
-    family = "fem"
     description = "scikit-fem Lagrange P1/P2 FEM, theta scheme (Newton/Picard for k(T))"
     requires = ("skfem",)
     parameters = {
@@ -243,59 +237,16 @@ class FemSkfem(Solver):
     }
     choices = {
         "degree": (1, 2),
-        "cell": ("auto", "interval", "triangle", "quadrilateral", "tetrahedron", "hexahedron"),
+        "cell": CELL_CHOICES,
         "nonlinear_solver": ("newton", "picard"),
     }
 
-    @classmethod
-    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """The defaults merged with ``params``; also checks the ranges of theta, dt and the tolerances."""
-        params = dict(params or {})
-        if "cell" in params and (params["cell"] is None or params["cell"] == "None"):
-            params["cell"] = "auto"
-        p = super().resolve(params)
-        if not 0.0 <= p["theta"] <= 1.0:
-            raise ParameterError(
-                f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
-            )
-        if not p["dt"] > 0:
-            raise ParameterError(f"{cls.name}: dt={p['dt']!r} must be positive")
-        if not p["nonlinear_tol"] > 0:
-            raise ParameterError(f"{cls.name}: nonlinear_tol={p['nonlinear_tol']!r} must be positive")
-        if p["max_iterations"] < 1:
-            raise ParameterError(f"{cls.name}: max_iterations={p['max_iterations']!r} must be at least 1")
-        return p
-
-    def supports(self, problem: Problem) -> tuple[bool, str | None]:
-        """Any 1D-3D box problem, linear or not; an explicit ``cell`` (in ``self.params``) must fit the dimension."""
-        if problem.dim not in CELLS:
-            return False, f"{problem.dim}D domains are not supported"
-        cell = self.params.get("cell", "auto")
-        if cell not in ("auto", None) and cell not in CELLS[problem.dim]:
-            return (
-                False,
-                f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {', '.join(CELLS[problem.dim])})",
-            )
-        return True, None
-
-    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
-        """degree + 1 in L2 and at the nodes."""
-        return float(self.resolve(params)["degree"] + 1)
-
     # -- setup -------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
-        p = self.resolve(params)
-        self.params = p
-        ok, reason = self.supports(problem)
-        if not ok:
-            raise ParameterError(f"{self.name}: {reason}")
-        if int(resolution) < 2:
-            raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
+        p = self.begin_setup(problem, resolution, params)
         import skfem
         from skfem.models.poisson import laplace, mass
 
-        self.problem = problem
-        self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
         self.mesh = structured_mesh(problem.domain, int(resolution), self.cell)
         self.basis = skfem.Basis(self.mesh, lagrange_element(self.cell, p["degree"]))
         self.doflocs = np.asarray(self.basis.doflocs, dtype=float)

@@ -1,0 +1,73 @@
+"""What the two Lagrange FEM back ends (scikit-fem, DOLFINx) share: cells, parameter checks,
+the problems they support and their expected order. No back end is imported here."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from comparison.problem import Problem
+from comparison.solver import ParameterError, Solver
+
+#: Cells that fit each dimension; the first is the default for ``cell="auto"``.
+CELLS: dict[int, tuple[str, ...]] = {
+    1: ("interval",),
+    2: ("quadrilateral", "triangle"),
+    3: ("hexahedron", "tetrahedron"),
+}
+CELL_CHOICES: tuple[str, ...] = ("auto", "interval", "triangle", "quadrilateral", "tetrahedron", "hexahedron")
+
+
+class LagrangeFem(Solver):
+    """Base of the Lagrange P1/P2 solvers with the theta scheme.
+
+    Subclasses list the parameters that must be positive in :attr:`positive` and add
+    their own checks to :meth:`resolve` and :meth:`supports`.
+    """
+
+    family = "fem"
+    positive: ClassVar[tuple[str, ...]] = ("dt", "nonlinear_tol")
+
+    @classmethod
+    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The defaults merged with ``params``; also checks theta, the positive numbers and the iterations."""
+        params = dict(params or {})
+        if "cell" in params and (params["cell"] is None or params["cell"] == "None"):
+            params["cell"] = "auto"
+        p = super().resolve(params)
+        if not 0.0 <= p["theta"] <= 1.0:
+            raise ParameterError(
+                f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
+            )
+        for key in cls.positive:
+            if not p[key] > 0:
+                raise ParameterError(f"{cls.name}: {key}={p[key]!r} must be positive")
+        if p["max_iterations"] < 1:
+            raise ParameterError(f"{cls.name}: max_iterations={p['max_iterations']!r} must be at least 1")
+        return p
+
+    def supports(self, problem: Problem) -> tuple[bool, str | None]:
+        """Any 1D-3D box problem; an explicit ``cell`` (in ``self.params``) must fit the dimension."""
+        if problem.dim not in CELLS:
+            return False, f"{problem.dim}D domains are not supported"
+        cell = self.params.get("cell", "auto")
+        if cell not in ("auto", None) and cell not in CELLS[problem.dim]:
+            return False, f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {', '.join(CELLS[problem.dim])})"
+        return True, None
+
+    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
+        """degree + 1 in L2 and at the nodes."""
+        return float(self.resolve(params)["degree"] + 1)
+
+    def begin_setup(self, problem: Problem, resolution: int, params: Mapping[str, Any]) -> dict[str, Any]:
+        """Resolve and keep the parameters, refuse what :meth:`supports` refuses; returns the parameters."""
+        p = self.resolve(params)
+        self.params = p
+        ok, reason = self.supports(problem)
+        if not ok:
+            raise ParameterError(f"{self.name}: {reason}")
+        if int(resolution) < 2:
+            raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
+        self.problem = problem
+        self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
+        return p
