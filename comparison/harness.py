@@ -566,7 +566,8 @@ def _progress(total: int, done: int, enabled: bool) -> Any:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=done, unit="run", dynamic_ncols=True, file=sys.stderr)
+    # disable=None: no bar when stderr is not a terminal (CI logs, pipes)
+    return tqdm(total=total, initial=done, unit="run", dynamic_ncols=True, file=sys.stderr, disable=None)
 
 
 # -- executors -------------------------------------------------------------------------------

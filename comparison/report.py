@@ -130,10 +130,12 @@ def write_report(
     runs["label"] = run_labels(runs) if not runs.empty else pd.Series(dtype=object)
     order = list(problem_order or []) + [p for p in runs["problem"].unique() if p not in (problem_order or [])]
     runs["_p"] = runs["problem"].map({p: i for i, p in enumerate(order)})
-    runs = runs.sort_values(["_p", "solver", "label", "resolution"], kind="stable").drop(columns="_p")
+    # a total order, so that the files do not depend on the order the runs finished in
+    runs = runs.sort_values(["_p", "solver", "label", "resolution", "output_times", "run_id"], kind="stable",
+                            na_position="first").drop(columns="_p")
     runs.drop(columns=["label"]).to_csv(out / "runs.csv", index=False)
     values = values.merge(runs[["run_id", "problem", "solver", "label", "resolution", "status"]], on="run_id", how="left")
-    values = values.sort_values(["problem", "solver", "label", "resolution", "t", "kind", "probe", "s"],
+    values = values.sort_values(["problem", "solver", "label", "resolution", "run_id", "t", "kind", "probe", "s"],
                                 kind="stable", na_position="first")
     values.drop(columns=["problem", "solver", "label", "resolution", "status"]).to_csv(out / "values.csv", index=False)
     conv = convergence_table(runs)
