@@ -13,9 +13,14 @@ picks one):
 * **Blocked diagonals** (an operator with few distinct offsets ``j - i``, as a particle
   lattice in its natural order has): for row blocks of ``B`` rows,
   ``D[b, k, r] = L[i, i + off[k]]`` with ``i = b B + r`` (zero where the entry is absent),
-  so the whole operator is one contiguous stream, read once per step while the block of
-  the result stays in L1; the state lives in a zero-padded buffer, so every diagonal of
+  so the whole operator is one contiguous stream, read once per step (eight diagonals per
+  pass over a block, then at most one pass each of four, two and one) while the block of
+  the result stays in L2; the state lives in a zero-padded buffer, so every diagonal of
   every block is a plain vectorisable loop (a padding zero times a padding zero adds 0).
+  Long blocks (16 384 rows by default: the accumulator 128 KiB, the state it reads
+  ~200 KiB at 1001 x 1001) stream the operator at the core's read bandwidth (measured on
+  this machine: 16 GB/s on one core against 17 GB/s for a plain sum of an array; 1024-row
+  blocks reached 12.5 GB/s).
 
 With the offsets in increasing order both layouts add the products of a row in increasing
 column order starting from zero, as scipy's ``csr_matvec`` does, so a step gives the values
@@ -67,7 +72,7 @@ def csr_euler(indptr, indices, data, u, c, h, steps, buf):  # pragma: no cover -
             u[i] = buf[i]
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT)
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT, boundscheck=False)
 def dia_euler(offsets, D, up, bp, pad, c, h, steps):  # pragma: no cover - compiled
     """``steps`` explicit Euler steps with ``L`` as blocked diagonals ``D[b, k, r]`` (see the
     module); ``up`` holds the state at ``pad:pad + n`` between zero pads, ``bp`` is scratch
@@ -98,11 +103,23 @@ def dia_euler(offsets, D, up, bp, pad, c, h, steps):  # pragma: no cover - compi
                     acc[r] = (acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
                               + d4[r] * s4[r] + d5[r] * s5[r] + d6[r] * s6[r] + d7[r] * s7[r])
                 k += 8
-            while k < nd:
+            if k + 4 <= nd:  # the rest: at most one pass each of four, two and one diagonals
+                d0, d1, d2, d3 = blk[k], blk[k + 1], blk[k + 2], blk[k + 3]
+                s0, s1 = src[base + offsets[k]:], src[base + offsets[k + 1]:]
+                s2, s3 = src[base + offsets[k + 2]:], src[base + offsets[k + 3]:]
+                for r in range(B):
+                    acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
+                k += 4
+            if k + 2 <= nd:
+                d0, d1 = blk[k], blk[k + 1]
+                s0, s1 = src[base + offsets[k]:], src[base + offsets[k + 1]:]
+                for r in range(B):
+                    acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r]
+                k += 2
+            if k < nd:
                 d0, s0 = blk[k], src[base + offsets[k]:]
                 for r in range(B):
                     acc[r] = acc[r] + d0[r] * s0[r]
-                k += 1
             sb, cb, db = src[base:base + m], c[r0:r0 + m], dst[base:base + m]
             for r in range(m):
                 db[r] = sb[r] + h * (acc[r] + cb[r])
@@ -117,10 +134,10 @@ class CompiledEuler:
 
     Blocked diagonals when they store at most ``dia_fill`` times the non-zeros, else CSR.
     The row blocks (at most ``block`` rows, a multiple of 8) are as many as a multiple of the
-    thread count, so the threads get equal shares.
+    thread count, so the threads get equal contiguous shares.
     """
 
-    def __init__(self, L: sparse.spmatrix, dia_fill: float = 1.5, block: int = 1024) -> None:
+    def __init__(self, L: sparse.spmatrix, dia_fill: float = 1.5, block: int = 16384) -> None:
         A = sparse.csr_matrix(L, dtype=np.float64, copy=True)
         A.sum_duplicates()
         A.sort_indices()

@@ -5,10 +5,14 @@ pairs within the largest support; pairs beyond their own support
 :math:`\\kappa h_{ij}`, with :math:`h_{ij} = h_{\\mathrm{factor}}(d_i + d_j)/2`, are dropped.
 The result lists every pair in both directions (unsorted: sums over neighbours are
 ``np.bincount`` or sparse matrices, whose COO -> CSR conversion is a counting sort).
+With numba (a dependency; numpy/scipy are the fallback) the pair arrays and the counting
+sort are compiled loops that write each output once, with the same arithmetic and order, so
+the arrays are identical to the numpy ones.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -89,6 +93,9 @@ class Pairs:
         Self pairs ``(i, i)`` share the diagonal slot.
         """
         n = self.n
+        sort = _compiled_csr_slots()
+        if sort is not None:
+            return sort(self.i, self.j, n, self.n_self)
         if self.n_self == 0:
             off = None
             i_off, j_off = self.i, self.j
@@ -154,7 +161,25 @@ def find_pairs(
     spacing = np.asarray(spacing, dtype=float)
     radius = support * h_factor * float(spacing.max())
     tree = cKDTree(x.T, leafsize=16, balanced_tree=False, compact_nodes=False)  # fastest build for lattices
-    ab = np.ascontiguousarray(tree.query_pairs(radius * (1 + 1e-12), output_type="ndarray").T)
+    ab = tree.query_pairs(radius * (1 + 1e-12), output_type="ndarray")  # (m, 2), a < b
+    uniform_h = float(h_factor * spacing[0]) if np.all(spacing == spacing[0]) else None
+    n_self = n if include_self else 0
+    compiled = _compiled_pair_arrays()
+    if compiled is not None:
+        i, j, r, xij, h, half = compiled(x, spacing, ab, h_factor, support, n_self)
+    else:
+        i, j, r, xij, h, half = _pair_arrays(x, spacing, ab, h_factor, support, n_self)
+    return Pairs(i=i, j=j, r=r, xij=xij, h=h, n=n, half=half, uniform_h=uniform_h)
+
+
+def _pair_arrays(
+    x: FloatArray, spacing: FloatArray, ab: IntArray, h_factor: float, support: float, n_self: int
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray, FloatArray, int]:
+    """The directed pair arrays ``(i, j, r, xij, h, half)`` of the unordered candidate pairs
+    ``ab`` (shape ``(m, 2)``): the pairs within their own support, both directions, then the
+    ``n_self`` first self pairs."""
+    dim = x.shape[0]
+    ab = np.ascontiguousarray(ab.T)
     a, b = ab[0], ab[1]
     hij = (0.5 * h_factor) * (spacing[a] + spacing[b])
     xab = np.empty((dim, a.size))
@@ -164,27 +189,114 @@ def find_pairs(
     keep = rab < support * hij
     if not keep.all():
         a, b, hij, xab, rab = a[keep], b[keep], hij[keep], xab[:, keep], rab[keep]
-    parts_i = [a, b]
-    parts_j = [b, a]
-    parts_x = [xab, -xab]
-    parts_r = [rab, rab]
-    parts_h = [hij, hij]
-    if include_self:
-        s = np.arange(n)
-        parts_i.append(s)
-        parts_j.append(s)
-        parts_x.append(np.zeros((dim, n)))
-        parts_r.append(np.zeros(n))
-        parts_h.append(h_factor * spacing)
-    i = np.concatenate(parts_i)
-    j = np.concatenate(parts_j)
-    return Pairs(
-        i=i.astype(np.intp, copy=False),
-        j=j.astype(np.intp, copy=False),
-        r=np.concatenate(parts_r),
-        xij=np.concatenate(parts_x, axis=1),
-        h=np.concatenate(parts_h),
-        n=n,
-        half=int(a.size),
-        uniform_h=float(h_factor * spacing[0]) if np.all(spacing == spacing[0]) else None,
-    )
+    s = np.arange(n_self)
+    i = np.concatenate([a, b, s]).astype(np.intp, copy=False)
+    j = np.concatenate([b, a, s]).astype(np.intp, copy=False)
+    r = np.concatenate([rab, rab, np.zeros(n_self)])
+    xij = np.concatenate([xab, -xab, np.zeros((dim, n_self))], axis=1)
+    h = np.concatenate([hij, hij, h_factor * spacing[:n_self]])
+    return i, j, r, xij, h, int(a.size)
+
+
+@functools.cache
+def _compiled_pair_arrays():
+    """:func:`_pair_arrays` compiled by numba, on all cores (None without numba): the same
+    arithmetic, each output written once, without temporaries."""
+    try:
+        import numba
+        from numba import prange
+    except ImportError:  # pragma: no cover - numba is a dependency, numpy is the fallback
+        return None
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def within(x, spacing, ab, h_factor, support, keep):  # pragma: no cover - compiled
+        dim = x.shape[0]
+        for k in prange(ab.shape[0]):
+            a, b = ab[k, 0], ab[k, 1]
+            hij = (0.5 * h_factor) * (spacing[a] + spacing[b])
+            r2 = 0.0
+            for d in range(dim):
+                t = x[d, a] - x[d, b]
+                r2 += t * t
+            keep[k] = np.sqrt(r2) < support * hij
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def fill(x, spacing, ab, h_factor, i, j, r, xij, h):  # pragma: no cover - compiled
+        dim, m = x.shape[0], ab.shape[0]
+        for k in prange(m):
+            a, b = ab[k, 0], ab[k, 1]
+            hij = (0.5 * h_factor) * (spacing[a] + spacing[b])
+            r2 = 0.0
+            for d in range(dim):
+                t = x[d, a] - x[d, b]
+                xij[d, k] = t
+                xij[d, m + k] = -t
+                r2 += t * t
+            rab = np.sqrt(r2)
+            i[k], j[k], i[m + k], j[m + k] = a, b, b, a
+            r[k], r[m + k] = rab, rab
+            h[k], h[m + k] = hij, hij
+
+    def pair_arrays(x, spacing, ab, h_factor, support, n_self):
+        keep = np.empty(ab.shape[0], dtype=np.bool_)
+        within(x, spacing, ab, h_factor, support, keep)
+        if not keep.all():
+            ab = ab[keep]
+        m, dim, tot = ab.shape[0], x.shape[0], 2 * ab.shape[0] + n_self
+        i, j = np.empty(tot, dtype=np.intp), np.empty(tot, dtype=np.intp)
+        r, xij, h = np.empty(tot), np.empty((dim, tot)), np.empty(tot)
+        fill(x, spacing, ab, h_factor, i, j, r, xij, h)
+        s = np.arange(n_self)
+        i[2 * m :], j[2 * m :], r[2 * m :], xij[:, 2 * m :] = s, s, 0.0, 0.0
+        h[2 * m :] = h_factor * spacing[:n_self]
+        return i, j, r, xij, h, m
+
+    return pair_arrays
+
+
+@functools.cache
+def _compiled_csr_slots():
+    """The counting sort of :attr:`Pairs.pattern` compiled by numba (None without numba).
+
+    The same CSR as scipy's COO -> CSR of the off-diagonal pairs followed by the diagonal:
+    in each row the pairs in their order, the diagonal last; a self pair shares the diagonal slot.
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency, scipy is the fallback
+        return None
+
+    @numba.njit(cache=True, nogil=True)
+    def fill(i, j, indptr, indices, pair_slot, diag_slot):  # pragma: no cover - compiled
+        m, n = i.size, diag_slot.size
+        indptr[:] = 0
+        for k in range(m):
+            if i[k] != j[k]:
+                indptr[i[k] + 1] += 1
+        for r in range(n):
+            indptr[r + 1] += indptr[r] + 1
+        nxt = indptr[:-1].astype(np.int64)
+        for k in range(m):
+            r = i[k]
+            if r != j[k]:
+                e = nxt[r]
+                nxt[r] = e + 1
+                pair_slot[k] = e
+                indices[e] = j[k]
+        for r in range(n):
+            e = nxt[r]
+            diag_slot[r] = e
+            indices[e] = r
+        for k in range(m):
+            if i[k] == j[k]:
+                pair_slot[k] = diag_slot[i[k]]
+
+    def csr_slots(i: IntArray, j: IntArray, n: int, n_self: int) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+        nnz = i.size - n_self + n
+        itype = np.int32 if nnz < 2**31 - 1 else np.int64
+        indptr, indices = np.empty(n + 1, dtype=itype), np.empty(nnz, dtype=itype)
+        pair_slot, diag_slot = np.empty(i.size, dtype=np.intp), np.empty(n, dtype=np.intp)
+        fill(i, j, indptr, indices, pair_slot, diag_slot)
+        return indptr, indices, pair_slot, diag_slot
+
+    return csr_slots

@@ -13,6 +13,7 @@ the operator row becomes ``L_i T + sum_a c_{a,i} g_{a,i}``, and
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -123,7 +124,21 @@ def split_laplacian(
     :math:`P_\\beta` zeroes the rows ``flux_rows[beta]`` of the intermediate flux
     :math:`q_\\beta = G_\\beta T`: there the normal flux is prescribed (Neumann), and its
     value enters through the affine part instead.
+
+    With numba, gradients on one CSR pattern are multiplied by a compiled kernel on all
+    cores (:func:`_compiled`); otherwise by scipy's sparse product.
     """
+    kernels = _compiled()
+    G = [sparse.csr_matrix(Gb) for Gb in G]
+    A = G[0]
+    if kernels is not None and all(
+        Gb.nnz == A.nnz and np.array_equal(Gb.indptr, A.indptr) and np.array_equal(Gb.indices, A.indices) for Gb in G[1:]
+    ):
+        keep = np.ones((len(G), A.shape[0]))
+        if flux_rows is not None:
+            for b in range(len(G)):
+                keep[b, flux_rows[b]] = 0.0
+        return _split_laplacian_compiled(G, keep, kernels)
     right = []
     for b, Gb in enumerate(G):
         Gb = sparse.csr_matrix(Gb, copy=True)
@@ -342,3 +357,134 @@ def msph_operators(
     lap_g = [np.where(neumann_rows[a], X[:, 1 + a, 0], 0.0) for a in range(dim)]
     grad_g = [[np.where(neumann_rows[a], X[:, 1 + a, 1 + b], 0.0) for b in range(dim)] for a in range(dim)]
     return LaplacianForm(lap=ops[0], grad=ops[1:], lap_g=lap_g, grad_g=grad_g, fallbacks=fallbacks)
+
+
+# -- compiled assembly (numba) ----------------------------------------------------------------
+# The split Laplacian is a sparse triple product; scipy's is one thread and needs the factors
+# stacked first. The kernels below form sum_b G_b P_b G_b straight from the gradients' shared
+# CSR pattern, over row blocks on all cores (a symbolic pass for the row lengths, then the
+# numeric one), with scipy's structure: left factor with its explicit zeros, right factor
+# without them, sums that are exactly zero dropped. The products of one right entry are summed
+# over b before they are accumulated, so entries agree with scipy's to round-off (and a sum
+# that is round-off in one order may be an exact zero, dropped, in the other).
+@functools.cache
+def _compiled():
+    """The numba kernels of the assembly, or None without numba (then scipy is used)."""
+    try:
+        import numba
+        from numba import prange
+    except ImportError:  # pragma: no cover - numba is a dependency, scipy is the fallback
+        return None
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def right_live(indptr, data, keep, live):  # pragma: no cover - compiled
+        """Whether entry ``e`` (row ``k``) is a non-zero of some right factor P_b G_b."""
+        dim = data.shape[0]
+        for k in prange(indptr.size - 1):
+            for e in range(indptr[k], indptr[k + 1]):
+                z = False
+                for b in range(dim):
+                    z = z or (data[b, e] != 0.0 and keep[b, k] != 0.0)
+                live[e] = z
+        return live
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def gpg_count(indptr, indices, live, n, nblocks, marks):  # pragma: no cover - compiled
+        """Structural row lengths of G P G (``live``: the right factor's non-zeros)."""
+        count = np.zeros(n, dtype=np.int64)
+        size = (n + nblocks - 1) // nblocks
+        for blk in prange(nblocks):
+            mark = marks[numba.get_thread_id()]
+            for i in range(blk * size, min(n, (blk + 1) * size)):
+                c = 0
+                for e1 in range(indptr[i], indptr[i + 1]):
+                    k = indices[e1]
+                    for e2 in range(indptr[k], indptr[k + 1]):
+                        if live[e2]:
+                            j = indices[e2]
+                            if mark[j] != i:
+                                mark[j] = i
+                                c += 1
+                count[i] = c
+        return count
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def gpg_fill(indptr, indices, data, keep, live, start, n, nblocks, marks, accs, out_idx, out_val, nz):  # pragma: no cover
+        """Row ``i`` of sum_b G_b P_b G_b into ``out_*[start[i]:]``; ``nz[i]``: its non-zeros."""
+        dim = data.shape[0]
+        size = (n + nblocks - 1) // nblocks
+        for blk in prange(nblocks):
+            tid = numba.get_thread_id()
+            mark, acc = marks[tid], accs[tid]
+            g = np.empty(dim)
+            for i in range(blk * size, min(n, (blk + 1) * size)):
+                s0 = start[i]
+                c = s0
+                for e1 in range(indptr[i], indptr[i + 1]):
+                    k = indices[e1]
+                    for b in range(dim):
+                        g[b] = data[b, e1] * keep[b, k]
+                    for e2 in range(indptr[k], indptr[k + 1]):
+                        if live[e2]:
+                            j = indices[e2]
+                            if mark[j] != i:
+                                mark[j] = i
+                                acc[j] = 0.0
+                                out_idx[c] = j
+                                c += 1
+                            t = g[0] * data[0, e2]
+                            for b in range(1, dim):
+                                t += g[b] * data[b, e2]
+                            acc[j] += t
+                m = s0
+                for e in range(s0, c):  # drop exact zeros, as scipy does
+                    j = out_idx[e]
+                    if acc[j] != 0.0:
+                        out_idx[m] = j
+                        out_val[m] = acc[j]
+                        m += 1
+                nz[i] = m - s0
+        return nz
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def compact(start, nz, indptr, src_idx, src_val, dst_idx, dst_val):  # pragma: no cover - compiled
+        """Copy row ``i`` from ``start[i]`` to ``indptr[i]``."""
+        for i in prange(nz.size):
+            s, d = start[i], indptr[i]
+            for e in range(nz[i]):
+                dst_idx[d + e] = src_idx[s + e]
+                dst_val[d + e] = src_val[s + e]
+
+    return right_live, gpg_count, gpg_fill, compact, lambda: numba.config.NUMBA_NUM_THREADS, numba.parallel_chunksize
+
+
+def _split_laplacian_compiled(G: list[sparse.csr_matrix], keep: FloatArray, kernels) -> sparse.csr_matrix:
+    """sum_b G_b diag(keep_b) G_b for gradients on one CSR pattern (see :func:`_compiled`)."""
+    right_live, gpg_count, gpg_fill, compact, threads, parallel_chunksize = kernels
+    A = G[0]
+    n = A.shape[0]
+    indptr, indices = A.indptr, A.indices
+    data = np.stack([Gb.data for Gb in G])
+    nblocks = max(1, min(n, 64 * threads()))  # many small blocks, handed out one at a time (load balance)
+    marks = np.full((threads(), n), -1, dtype=np.int32)  # per thread: row that last saw column j
+    with parallel_chunksize(1):
+        live = right_live(indptr, data, keep, np.empty(indices.size, dtype=np.bool_))
+        count = gpg_count(indptr, indices, live, n, nblocks, marks)
+        start = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(count, out=start[1:])
+        buf_idx = np.empty(int(start[-1]), dtype=np.int32 if n < 2**31 - 1 else np.int64)
+        buf_val = np.empty(int(start[-1]))
+        marks.fill(-1)
+        accs = np.empty((threads(), n))
+        nz = gpg_fill(indptr, indices, data, keep, live, start, n, nblocks, marks, accs, buf_idx, buf_val,
+                      np.empty(n, dtype=np.int64))
+    total = int(nz.sum())
+    itype = np.int32 if total < 2**31 - 1 and n < 2**31 - 1 else np.int64
+    out_ptr = np.zeros(n + 1, dtype=itype)
+    np.cumsum(nz, out=out_ptr[1:])
+    if total == start[-1]:
+        out_idx, out_val = buf_idx.astype(itype, copy=False), buf_val
+    else:
+        out_idx, out_val = np.empty(total, dtype=itype), np.empty(total)
+        compact(start, nz, out_ptr, buf_idx, buf_val, out_idx, out_val)
+    return sparse.csr_matrix((out_val, out_idx, out_ptr), shape=(n, n))
