@@ -71,7 +71,7 @@ from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
 
-from .fem_common import CELL_CHOICES, CELLS, LagrangeFem
+from .fem_common import CELL_CHOICES, CELLS, LagrangeFem, time_steps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -88,25 +88,6 @@ class ConvergenceError(RuntimeError):
 
 
 # -- pure helpers ----------------------------------------------------------------------------
-def time_steps(output_times: tuple[float, ...], dt: float) -> Iterator[tuple[float, float, int | None]]:
-    """Yield ``(t_new, h, output_index | None)`` for the march through ``output_times``.
-
-    Steps of ``dt`` from the previous output time, the last one before each output time
-    shortened to land on it exactly; a step within 1e-9 relative of ``dt`` counts as ``dt`` (so
-    that it reuses the factorised system).
-    """
-    t0 = 0.0
-    for i, t_out in enumerate(output_times):
-        n = max(1, int(math.ceil((t_out - t0) / dt - 1e-9)))
-        for j in range(1, n + 1):
-            if j < n:
-                yield t0 + j * dt, dt, None
-            else:
-                h = t_out - (t0 + (n - 1) * dt)
-                yield t_out, (dt if abs(h - dt) <= 1e-9 * dt else h), i
-        t0 = t_out
-
-
 def rannacher_steps(
     steps: Iterator[tuple[float, float, int | None]], n: int
 ) -> Iterator[tuple[float, float, float | None, int | None]]:

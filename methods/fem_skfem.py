@@ -27,7 +27,7 @@ face and cell centres on quadrilaterals and hexahedra), so nodal values are the 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,7 +40,7 @@ from comparison.problem import Box, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 
-from .fem_common import CELL_CHOICES, LagrangeFem
+from .fem_common import CELL_CHOICES, LagrangeFem, time_steps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -141,22 +141,6 @@ def quadrature_operators(basis: Any, gradients: bool = True) -> QuadratureOperat
         grad = tuple(matrix(np.stack([np.asarray(f.grad)[d] for f in phi])) for d in range(dim))
     points = np.asarray(basis.global_coordinates()).reshape(dim, -1)
     return QuadratureOperators(value, grad, np.asarray(basis.dx).ravel(), points)
-
-
-# -- time steps ------------------------------------------------------------------------------
-def time_steps(output_times: tuple[float, ...], dt: float) -> Iterator[tuple[float, float, int | None]]:
-    """Yield ``(t_new, h, output_index | None)``: steps of ``dt``, the last one before each output
-    time shortened so that the steps land on it exactly (``h`` within 1e-9 of ``dt`` counts as ``dt``)."""
-    t0 = 0.0
-    for i, t_out in enumerate(output_times):
-        n = max(1, int(np.ceil((t_out - t0) / dt - 1e-9)))
-        for j in range(1, n + 1):
-            if j < n:
-                yield t0 + j * dt, dt, None
-            else:
-                h = t_out - (t0 + (n - 1) * dt)
-                yield t_out, (dt if abs(h - dt) <= 1e-9 * dt else h), i
-        t0 = t_out
 
 
 class ProbeInterpolator:
