@@ -10,6 +10,7 @@ problem's reference. Every outcome is a row: one run's failure never stops the o
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import inspect
 import itertools
@@ -137,6 +138,7 @@ def problem_fingerprint(problem: Problem) -> str:
     return hashlib.sha256("\x1f".join(items).encode()).hexdigest()[:16]
 
 
+@functools.cache
 def code_version(cls: type[Solver]) -> str:
     """A hash of the solver's source: the modules of its class and of its base classes
     (the framework's own excepted), and the whole package of a method package below ``methods``."""
@@ -594,9 +596,10 @@ def _execute(kind: str, jobs: Sequence[Job], index: Sequence[int], finish: Calla
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_pickled, b): i for b, i in zip(blobs, index)}
+            futures = {pool.submit(_run_pickled, b): (i, job) for b, i, job in zip(blobs, index, jobs)}
             for fut in as_completed(futures):
-                finish(futures[fut], _unpickle_result(fut, jobs[index.index(futures[fut])]))
+                i, job = futures[fut]
+                finish(i, _unpickle_result(fut, job))
         return
     # dask.distributed
     try:
@@ -611,11 +614,10 @@ def _execute(kind: str, jobs: Sequence[Job], index: Sequence[int], finish: Calla
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {}
-        for b, i in zip(blobs, index):
-            futures[client.submit(_run_pickled, b, pure=False)] = i
+        futures = {client.submit(_run_pickled, b, pure=False): (i, job) for b, i, job in zip(blobs, index, jobs)}
         for fut in dask_completed(list(futures)):
-            finish(futures[fut], _unpickle_result(fut, jobs[index.index(futures[fut])]))
+            i, job = futures[fut]
+            finish(i, _unpickle_result(fut, job))
     finally:
         client.close()
         if cluster is not None:
