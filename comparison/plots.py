@@ -90,6 +90,14 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
     return out
 
 
+def _loglog_per_label(ax, table: pd.DataFrame, keep: pd.Series, x: str, y: str) -> None:
+    """One log-log line of ``y`` against ``x`` per label for the rows ``keep``; styles from the whole table."""
+    st = styles(list(zip(table["label"], table["solver"])))
+    for label, c in table[keep].groupby("label", sort=False):
+        c = c.sort_values(x)
+        ax.loglog(c[x], c[y], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+
+
 def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str = "max_error") -> Path:
     """Error against spacing, log-log, one line per method and parameter set, with slopes 1 and 2.
 
@@ -97,13 +105,7 @@ def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 3.9))
-    st = styles(list(zip(table["label"], table["solver"])))
-    for label, c in table.groupby("label", sort=False):
-        c = c.sort_values("dx")
-        c = c[c[error] > 0]
-        if c.empty:
-            continue
-        ax.loglog(c["dx"], c[error], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+    _loglog_per_label(ax, table, table[error] > 0, "dx", error)
     if not table.empty and (table[error] > 0).any():
         good = table[table[error] > 0]
         h = np.array([good["dx"].min(), good["dx"].max()])
@@ -124,12 +126,7 @@ def work_precision_figure(problem: str, table: pd.DataFrame, path: Path, error: 
     """Error against CPU time (set-up + solve), log-log, one line per method and parameter set."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 3.9))
-    st = styles(list(zip(table["label"], table["solver"])))
-    for label, c in table.groupby("label", sort=False):
-        c = c[(c[error] > 0) & (c["total_s"] > 0)].sort_values("total_s")
-        if c.empty:
-            continue
-        ax.loglog(c["total_s"], c[error], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+    _loglog_per_label(ax, table, (table[error] > 0) & (table["total_s"] > 0), "total_s", error)
     ax.set_xlabel("CPU time: set-up + solve (s)")
     ax.set_ylabel(error.replace("_", " "))
     ax.set_title(f"{problem}: work-precision")
