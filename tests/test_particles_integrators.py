@@ -137,15 +137,20 @@ def _plain_euler(L: sparse.spmatrix, c: np.ndarray, u: np.ndarray, h: float, ste
     return u
 
 
-@pytest.mark.parametrize("fill", [1.5, 0.0])  # blocked diagonals, CSR
+LAYOUTS = {"stencil": {"tile": 48}, "dia": {"stencil": False}, "csr": {"dia_fill": 0.0}}
+
+
+@pytest.mark.parametrize("layout", list(LAYOUTS))
 @pytest.mark.parametrize("steps", [0, 1, 6, 7])  # even and odd: the state alternates between two buffers
-def test_compiled_euler_is_the_plain_euler_loop(fill: float, steps: int) -> None:
+def test_compiled_euler_is_the_plain_euler_loop(layout: str, steps: int) -> None:
     kn = pytest.importorskip("methods.particles.kernels_numba")
     L = sparse.csr_matrix(_laplacian_1d(300) + sparse.diags([0.5, 0.25], [-40, 37], shape=(300, 300)))
     c = np.cos(np.arange(300.0))
     u0 = np.random.default_rng(2).random(300)
-    E = kn.CompiledEuler(L, dia_fill=fill, block=64)
-    assert E.format == ("dia" if fill else "csr")
+    E = kn.CompiledEuler(L, block=64, **LAYOUTS[layout])
+    assert E.format == layout
+    if layout == "stencil":  # rows 1-39, 40-262 and 263-298 are three stencils; rows 0 and 299 their own
+        assert E.shared_rows == 298
     ref = _plain_euler(L, c, u0, 1e-6, steps)
     # same products added in the same order from zero (FMA rounding aside): a few ulp per step
     assert np.abs(E.run(u0, c, 1e-6, steps) - ref).max() <= 1e-14 * np.abs(ref).max()
@@ -154,6 +159,22 @@ def test_compiled_euler_is_the_plain_euler_loop(fill: float, steps: int) -> None
     st.advance(c, 1e-6, 3)
     ref3 = _plain_euler(L, c, ref, 1e-6, 3)
     assert np.abs(st.value() - ref3).max() <= 1e-14 * np.abs(ref3).max()
+
+
+@pytest.mark.parametrize("change, merged", [(1e-14, True), (1e-6, False)])
+def test_stencil_merges_only_rows_equal_to_round_off(change: float, merged: bool) -> None:
+    kn = pytest.importorskip("methods.particles.kernels_numba")
+    L = sparse.lil_matrix(_laplacian_1d(200))
+    L[120, 121] *= 1.0 + change  # one row in the middle of the run 1-198
+    L = sparse.csr_matrix(L)
+    E = kn.CompiledEuler(L, min_run=16)
+    # merged: one run 1-198; not merged: row 120 stands alone, rows 1-119 and 121-198 are runs
+    assert E.shared_rows == (198 if merged else 197)
+    c, u0 = np.ones(200), np.random.default_rng(4).random(200)
+    ref = _plain_euler(L, c, u0, 1e-6, 5)
+    # merged: row 120 is applied as row 119, off by `change` in one weight; else the exact loop
+    tol = 1e-14 + (5 * 1e-6 * change * abs(L[120, 121]) if merged else 0.0)
+    assert np.abs(E.run(u0, c, 1e-6, 5) - ref).max() <= tol * np.abs(ref).max()
 
 
 def test_thread_chooser_keeps_the_faster_count_and_retries_the_other() -> None:

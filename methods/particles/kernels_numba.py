@@ -10,19 +10,19 @@ between two buffers and is left in the first one. Two storage layouts (:class:`C
 picks one):
 
 * **CSR** (any operator): scipy's ``indptr``, ``indices``, ``data``.
-* **Blocked diagonals** (an operator with few distinct offsets ``j - i``, as a particle
-  lattice in its natural order has): for row blocks of ``B`` rows,
-  ``D[b, k, r] = L[i, i + off[k]]`` with ``i = b B + r`` (zero where the entry is absent),
-  so the whole operator is one contiguous stream, read once per step (eight diagonals per
-  pass over a block, then at most one pass each of four, two and one) while the block of
-  the result stays in L2; the state lives in a zero-padded buffer, so every diagonal of
-  every block is a plain vectorisable loop (a padding zero times a padding zero adds 0).
-  Long blocks (16 384 rows by default: the accumulator 128 KiB, the state it reads
-  ~200 KiB at 1001 x 1001) stream the operator at the core's read bandwidth (measured on
-  this machine: 16 GB/s on one core against 17 GB/s for a plain sum of an array; 1024-row
-  blocks reached 12.5 GB/s).
+* **Row segments** (an operator with few distinct offsets ``j - i``, as a particle lattice
+  in its natural order has). A lattice operator repeats itself: along a line of particles
+  away from the boundary every row is the same stencil, so a run of equal rows is stored
+  once (its non-zero weights) and applied to the run in tiles of 512 rows, the weights in
+  registers (format ``"stencil"``: at 1001 x 1001 the plate's 41-point operator, 327 MB as
+  diagonals, takes 0.3 MB, and a step moves little more than its four vectors). The other
+  rows are blocked diagonals, ``coef[c0 + k m + r] = L[i, i + off[k]]`` for the block's
+  ``m`` rows ``i = r0 + r`` (zero where absent): one contiguous stream, read once per
+  step, eight diagonals per pass over the block while its result stays in L2 (format
+  ``"dia"`` when no run is shared). The state lives in a zero-padded buffer, so every
+  diagonal of every segment is a plain vectorisable loop.
 
-With the offsets in increasing order both layouts add the products of a row in increasing
+With the offsets in increasing order all segments add the products of a row in increasing
 column order starting from zero, as scipy's ``csr_matvec`` does, so a step gives the values
 of ``u + h * (L @ u + c)`` up to the rounding of fused multiply-adds (contraction is the
 only fast-math flag: a few units in the last place per step), and the values do not depend
@@ -72,72 +72,178 @@ def csr_euler(indptr, indices, data, u, c, h, steps, buf):  # pragma: no cover -
             u[i] = buf[i]
 
 
+@numba.njit(cache=True, nogil=True)
+def row_runs(D, rtol):  # pragma: no cover - compiled
+    """Starts of the runs of consecutive rows of ``D`` (rows: the entries of a row on the common
+    offsets) that agree with the run's first row to ``rtol`` times its largest magnitude; the
+    last entry is ``n``."""
+    n, nd = D.shape
+    starts = [0]
+    first = 0
+    tol = rtol * np.abs(D[0]).max() if n else 0.0
+    for i in range(1, n):
+        for k in range(nd):
+            if abs(D[i, k] - D[first, k]) > tol:
+                first = i
+                starts.append(i)
+                tol = rtol * np.abs(D[i]).max()
+                break
+    starts.append(n)
+    return np.array(starts, dtype=np.int64)
+
+
+# One pass of the row loop over eight, four, two or one diagonals: ``acc[r] += sum_q w_q src[base + off_q + r]``,
+# products added in increasing offset order (a chain of fused multiply-adds). ``_shared*``:
+# one weight per diagonal (a run of equal rows); ``_own*``: a weight per row, ``coef[j + q rs + r]``.
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _shared8(acc, mt, src, base, offs, k, coef, j):  # pragma: no cover - compiled
+    w0, w1, w2, w3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
+    w4, w5, w6, w7 = coef[j + 4], coef[j + 5], coef[j + 6], coef[j + 7]
+    s0, s1, s2, s3 = src[base + offs[k]:], src[base + offs[k + 1]:], src[base + offs[k + 2]:], src[base + offs[k + 3]:]
+    s4, s5, s6, s7 = src[base + offs[k + 4]:], src[base + offs[k + 5]:], src[base + offs[k + 6]:], src[base + offs[k + 7]:]
+    for r in range(mt):
+        acc[r] = (acc[r] + w0 * s0[r] + w1 * s1[r] + w2 * s2[r] + w3 * s3[r]
+                  + w4 * s4[r] + w5 * s5[r] + w6 * s6[r] + w7 * s7[r])
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _shared4(acc, mt, src, base, offs, k, coef, j):  # pragma: no cover - compiled
+    w0, w1, w2, w3 = coef[j], coef[j + 1], coef[j + 2], coef[j + 3]
+    s0, s1, s2, s3 = src[base + offs[k]:], src[base + offs[k + 1]:], src[base + offs[k + 2]:], src[base + offs[k + 3]:]
+    for r in range(mt):
+        acc[r] = acc[r] + w0 * s0[r] + w1 * s1[r] + w2 * s2[r] + w3 * s3[r]
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _shared2(acc, mt, src, base, offs, k, coef, j):  # pragma: no cover - compiled
+    w0, w1 = coef[j], coef[j + 1]
+    s0, s1 = src[base + offs[k]:], src[base + offs[k + 1]:]
+    for r in range(mt):
+        acc[r] = acc[r] + w0 * s0[r] + w1 * s1[r]
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _shared1(acc, mt, src, base, offs, k, coef, j):  # pragma: no cover - compiled
+    w0, s0 = coef[j], src[base + offs[k]:]
+    for r in range(mt):
+        acc[r] = acc[r] + w0 * s0[r]
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _own8(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compiled
+    d0, d1, d2, d3 = coef[j:], coef[j + rs:], coef[j + 2 * rs:], coef[j + 3 * rs:]
+    d4, d5, d6, d7 = coef[j + 4 * rs:], coef[j + 5 * rs:], coef[j + 6 * rs:], coef[j + 7 * rs:]
+    s0, s1, s2, s3 = src[base + offs[k]:], src[base + offs[k + 1]:], src[base + offs[k + 2]:], src[base + offs[k + 3]:]
+    s4, s5, s6, s7 = src[base + offs[k + 4]:], src[base + offs[k + 5]:], src[base + offs[k + 6]:], src[base + offs[k + 7]:]
+    for r in range(mt):
+        acc[r] = (acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
+                  + d4[r] * s4[r] + d5[r] * s5[r] + d6[r] * s6[r] + d7[r] * s7[r])
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _own4(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compiled
+    d0, d1, d2, d3 = coef[j:], coef[j + rs:], coef[j + 2 * rs:], coef[j + 3 * rs:]
+    s0, s1, s2, s3 = src[base + offs[k]:], src[base + offs[k + 1]:], src[base + offs[k + 2]:], src[base + offs[k + 3]:]
+    for r in range(mt):
+        acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _own2(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compiled
+    d0, d1 = coef[j:], coef[j + rs:]
+    s0, s1 = src[base + offs[k]:], src[base + offs[k + 1]:]
+    for r in range(mt):
+        acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r]
+
+
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _own1(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compiled
+    d0, s0 = coef[j:], src[base + offs[k]:]
+    for r in range(mt):
+        acc[r] = acc[r] + d0[r] * s0[r]
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT, boundscheck=False)
-def dia_euler(offsets, D, up, bp, pad, c, h, steps):  # pragma: no cover - compiled
-    """``steps`` explicit Euler steps with ``L`` as blocked diagonals ``D[b, k, r]`` (see the
-    module); ``up`` holds the state at ``pad:pad + n`` between zero pads, ``bp`` is scratch
-    of the same layout; the result is in ``up``."""
-    n = c.size
-    nd = offsets.size
-    nb, B = D.shape[0], D.shape[2]
+def segment_euler(seg, groups, offs, coef, up, bp, pad, c, h, steps, tile, acc_size):  # pragma: no cover - compiled
+    """``steps`` explicit Euler steps with ``L`` as row segments (see :class:`CompiledEuler`):
+    segment ``q`` is rows ``r0 = seg[q, 0]`` to ``r0 + m`` (``m = seg[q, 1]``) on the offsets
+    ``offs[k0:k1]`` (``seg[q, 2:4]``), with the weight of row ``r0 + r``
+    on offset ``k`` at ``coef[c0 + (k - k0) * rs + r]`` (``c0, rs = seg[q, 4:6]``; ``rs = 0``:
+    the rows share their weights). The thread group ``g`` takes segments ``groups[g]`` to
+    ``groups[g + 1]``. ``up`` holds the state at ``pad:pad + n`` between zero pads, ``bp`` is
+    scratch of the same layout; the result is in ``up``."""
+    ng = groups.size - 1
     for s in range(steps):
         if s % 2 == 0:
             src, dst = up, bp
         else:
             src, dst = bp, up
-        for b in prange(nb):
-            r0 = b * B
-            m = min(n, r0 + B) - r0
-            base = pad + r0
-            blk = D[b]
-            acc = np.zeros(B)
-            k = 0
-            while k + 8 <= nd:  # eight diagonals per pass over the block
-                d0, d1, d2, d3 = blk[k], blk[k + 1], blk[k + 2], blk[k + 3]
-                d4, d5, d6, d7 = blk[k + 4], blk[k + 5], blk[k + 6], blk[k + 7]
-                s0, s1 = src[base + offsets[k]:], src[base + offsets[k + 1]:]
-                s2, s3 = src[base + offsets[k + 2]:], src[base + offsets[k + 3]:]
-                s4, s5 = src[base + offsets[k + 4]:], src[base + offsets[k + 5]:]
-                s6, s7 = src[base + offsets[k + 6]:], src[base + offsets[k + 7]:]
-                for r in range(B):
-                    acc[r] = (acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
-                              + d4[r] * s4[r] + d5[r] * s5[r] + d6[r] * s6[r] + d7[r] * s7[r])
-                k += 8
-            if k + 4 <= nd:  # the rest: at most one pass each of four, two and one diagonals
-                d0, d1, d2, d3 = blk[k], blk[k + 1], blk[k + 2], blk[k + 3]
-                s0, s1 = src[base + offsets[k]:], src[base + offsets[k + 1]:]
-                s2, s3 = src[base + offsets[k + 2]:], src[base + offsets[k + 3]:]
-                for r in range(B):
-                    acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r] + d2[r] * s2[r] + d3[r] * s3[r]
-                k += 4
-            if k + 2 <= nd:
-                d0, d1 = blk[k], blk[k + 1]
-                s0, s1 = src[base + offsets[k]:], src[base + offsets[k + 1]:]
-                for r in range(B):
-                    acc[r] = acc[r] + d0[r] * s0[r] + d1[r] * s1[r]
-                k += 2
-            if k < nd:
-                d0, s0 = blk[k], src[base + offsets[k]:]
-                for r in range(B):
-                    acc[r] = acc[r] + d0[r] * s0[r]
-            sb, cb, db = src[base:base + m], c[r0:r0 + m], dst[base:base + m]
-            for r in range(m):
-                db[r] = sb[r] + h * (acc[r] + cb[r])
+        for g in prange(ng):
+            acc = np.empty(acc_size)
+            for q in range(groups[g], groups[g + 1]):
+                r0, m, k0, k1, c0, rs = seg[q, 0], seg[q, 1], seg[q, 2], seg[q, 3], seg[q, 4], seg[q, 5]
+                step = tile if rs == 0 else m  # rows of their own: the whole segment at once
+                for t0 in range(0, m, step):
+                    mt = min(step, m - t0)
+                    base = pad + r0 + t0
+                    for r in range(mt):
+                        acc[r] = 0.0
+                    k = k0
+                    if rs == 0:
+                        while k + 8 <= k1:
+                            _shared8(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+                            k += 8
+                        if k + 4 <= k1:
+                            _shared4(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+                            k += 4
+                        if k + 2 <= k1:
+                            _shared2(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+                            k += 2
+                        if k < k1:
+                            _shared1(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+                    else:
+                        while k + 8 <= k1:
+                            _own8(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+                            k += 8
+                        if k + 4 <= k1:
+                            _own4(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+                            k += 4
+                        if k + 2 <= k1:
+                            _own2(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+                            k += 2
+                        if k < k1:
+                            _own1(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+                    sb, cb, db = src[base:base + mt], c[r0 + t0:r0 + t0 + mt], dst[base:base + mt]
+                    for r in range(mt):
+                        db[r] = sb[r] + h * (acc[r] + cb[r])
     if steps % 2 == 1:
-        n_all = up.size
-        for i in prange(n_all):
+        for i in prange(up.size):
             up[i] = bp[i]
 
 
 class CompiledEuler:
     """Explicit Euler steps of ``du/dt = L u + c`` by the compiled kernels.
 
-    Blocked diagonals when they store at most ``dia_fill`` times the non-zeros, else CSR.
-    The row blocks (at most ``block`` rows, a multiple of 8) are as many as a multiple of the
-    thread count, so the threads get equal contiguous shares.
+    An operator with few distinct offsets ``j - i`` (at most ``dia_fill`` times its non-zeros
+    when stored as diagonals, as a particle lattice in its natural order has) is stored as
+    **row segments** over those offsets, else as CSR:
+
+    * a run of at least ``min_run`` consecutive rows that agree with the run's first row to
+      ``rtol`` times its largest entry (the interior of a lattice line: one stencil) is one
+      *shared* segment, stored as that row's non-zeros once (format ``"stencil"``). On the
+      plate's lattice rows of one class differ by the assembly's round-off (at most 1.3e-13 of
+      their largest entry at 1001 x 1001) and rows of different classes by at least 1e-4, so
+      the default ``rtol = 1e-9`` merges exactly the rows that are equal in exact arithmetic;
+      ``stencil=False`` turns this off;
+    * the other rows form segments of at most ``block`` rows with their own weights, stored as
+      blocked diagonals ``coef[c0 + k m + r]`` (format ``"dia"`` when no run is shared).
+
+    The segments are split where the rows are cut into
+    equal shares, one per thread.
     """
 
-    def __init__(self, L: sparse.spmatrix, dia_fill: float = 1.5, block: int = 16384) -> None:
+    def __init__(self, L: sparse.spmatrix, dia_fill: float = 1.5, block: int = 16384, stencil: bool = True,
+                 rtol: float = 1e-9, min_run: int = 16, tile: int = 512) -> None:
         A = sparse.csr_matrix(L, dtype=np.float64, copy=True)
         A.sum_duplicates()
         A.sort_indices()
@@ -146,45 +252,107 @@ class CompiledEuler:
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
         offsets = np.unique(offs)
-        self.format = "dia" if n and offsets.size * n <= dia_fill * max(A.nnz, 1) else "csr"
-        if self.format == "dia":
-            threads = numba.get_num_threads()
-            nb = threads * max(1, math.ceil(n / (threads * block)))
-            B = 8 * math.ceil(n / nb / 8)
-            nb = math.ceil(n / B)
-            D = np.zeros((nb, offsets.size, B))
-            D[rows // B, np.searchsorted(offsets, offs), rows % B] = A.data
-            # pads: every diagonal of every block reads inside the buffer
-            self.pad = int(max(-offsets.min(), 0)) + 8
-            self.size = nb * B + int(max(offsets.max(), 0)) + 2 * self.pad
-            self.offsets, self.D = offsets, D
-            self._bytes = D.nbytes + offsets.nbytes
-        else:
+        self.threads = ThreadChooser()
+        if not (n and offsets.size * n <= dia_fill * max(A.nnz, 1)):
+            self.format = "csr"
             # unsigned column indices: numba then skips the negative-index wraparound test
             # (twice as fast); the row pointers as intp
             self.indptr = A.indptr.astype(np.intp)
             self.indices = A.indices.astype(np.uint32 if n < 2**32 else np.uint64)
             self.data = A.data
             self._bytes = self.data.nbytes + self.indices.nbytes + self.indptr.nbytes
-        self.threads = ThreadChooser()
+            return
+        D = np.zeros((n, offsets.size))
+        D[rows, np.searchsorted(offsets, offs)] = A.data
+        del rows, offs
+        starts = row_runs(D, float(rtol)) if stencil else np.array([0, n], dtype=np.int64)
+        shared = np.diff(starts) >= min_run if stencil else np.zeros(1, dtype=bool)
+        # segments (first row, rows, shared): shared runs, and the rows between them in blocks
+        segments: list[tuple[int, int, bool]] = []
+        own_from = 0
+        for a, b, sh in zip(starts[:-1], starts[1:], shared):
+            if sh:
+                segments += [(r, min(block, a - r), False) for r in range(own_from, a, block)]
+                segments.append((int(a), int(b - a), True))
+                own_from = int(b)
+        segments += [(r, min(block, n - r), False) for r in range(own_from, n, block)]
+        threads = numba.get_num_threads()
+        cuts = [round(g * n / threads) for g in range(1, threads)]
+        split = []
+        for a, m, sh in segments:
+            edges = [a, *(x for x in cuts if a < x < a + m), a + m]
+            split += [(p, q - p, sh, p - a, a, m) for p, q in zip(edges[:-1], edges[1:])]
+        table, off_parts, coef_parts = [], [], []
+        nk = nc = 0
+        patterns: dict[tuple[bytes, bytes], tuple[int, int, int]] = {}
+        owned: dict[int, tuple[int, int, int, int]] = {}
+        for p, m, sh, into, a, whole in split:
+            if sh:
+                ks = _nonzero(D[a])
+                w = D[a, ks]
+                key = (ks.tobytes(), w.tobytes())
+                if key not in patterns:
+                    patterns[key] = (nk, nk + ks.size, nc)
+                    off_parts.append(offsets[ks])
+                    coef_parts.append(w)
+                    nk, nc = nk + ks.size, nc + ks.size
+                k0, k1, c0 = patterns[key]
+                table.append((p, m, k0, k1, c0, 0))
+            else:  # a block of rows with their own weights (split pieces share its storage)
+                if a not in owned:
+                    blk = D[a:a + whole]
+                    ks = _nonzero(np.any(blk != 0.0, axis=0))
+                    w = np.ascontiguousarray(blk[:, ks].T)
+                    owned[a] = (nk, nk + ks.size, nc, whole)
+                    off_parts.append(offsets[ks])
+                    coef_parts.append(w.ravel())
+                    nk, nc = nk + ks.size, nc + ks.size * whole
+                k0, k1, c0, rs = owned[a]
+                table.append((p, m, k0, k1, c0 + into, rs))
+        del D
+        self.seg = np.array(table, dtype=np.int64).reshape(-1, 6)
+        self.groups = np.searchsorted(self.seg[:, 0], [0, *cuts, n]).astype(np.int64)
+        self.groups[-1] = len(table)
+        self.offsets = np.concatenate(off_parts) if off_parts else np.zeros(0, dtype=np.int64)
+        self.coef = np.concatenate(coef_parts) if coef_parts else np.zeros(0)
+        self.format = "stencil" if patterns else "dia"
+        self.shared_rows = int(sum(m for _, m, sh, *_ in split if sh))
+        self.tile = int(tile)
+        self.acc_size = int(max([tile] + [m for _, m, sh, *_ in split if not sh]))
+        # pads: every offset of every segment reads inside the buffer
+        self.pad = int(max(-offsets.min(), 0)) + 8
+        self.size = n + int(max(offsets.max(), 0)) + 2 * self.pad
+        self._bytes = self.seg.nbytes + self.offsets.nbytes + self.coef.nbytes
 
     @property
     def bytes_moved(self) -> int:
-        """Bytes a step reads and writes at least once (operator, ``u``, ``c``, the result and
-        its write-allocate read)."""
+        """Bytes a step reads and writes at least once (operator as stored, ``u``, ``c``, the
+        result and its write-allocate read)."""
         return int(self._bytes + 4 * 8 * self.n)
+
+    def _call(self, u: FloatArray, buf: FloatArray, c: FloatArray, h: float, steps: int) -> None:
+        if self.format == "csr":
+            csr_euler(self.indptr, self.indices, self.data, u, c, h, steps, buf)
+        else:
+            segment_euler(self.seg, self.groups, self.offsets, self.coef, u, buf, self.pad, c, h, steps,
+                          self.tile, self.acc_size)
+
+    def _state(self, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self.format == "csr":
+            state = np.array(u, dtype=np.float64)
+            return state, np.empty_like(state)
+        state = np.zeros(self.size)
+        state[self.pad:self.pad + self.n] = u
+        return state, np.zeros(self.size)
+
+    def _value(self, state: FloatArray) -> FloatArray:
+        return state.copy() if self.format == "csr" else state[self.pad:self.pad + self.n].copy()
 
     def run(self, u: FloatArray, c: FloatArray, h: float, steps: int) -> FloatArray:
         """``steps`` steps of size ``h`` from ``u`` (returns a new array; ``u`` untouched)."""
-        c = np.ascontiguousarray(c, dtype=np.float64)
-        if self.format == "csr":
-            out = np.array(u, dtype=np.float64)
-            csr_euler(self.indptr, self.indices, self.data, out, c, float(h), int(steps), np.empty_like(out))
-            return out
-        up, bp = np.zeros(self.size), np.zeros(self.size)
-        up[self.pad:self.pad + self.n] = u
-        dia_euler(self.offsets, self.D, up, bp, self.pad, c, float(h), int(steps))
-        return up[self.pad:self.pad + self.n].copy()
+        state, buf = self._state(u)
+        self._call(state, buf, np.ascontiguousarray(c, dtype=np.float64), float(h), int(steps))
+        return self._value(state)
 
     def stepper(self, u: FloatArray):
         """A stateful stepper starting from ``u``: ``advance(c, h, steps)`` and ``value()``,
@@ -194,6 +362,13 @@ class CompiledEuler:
     def warm(self) -> None:
         """Compile (or load from the cache) the kernel for this operator's argument types."""
         self.run(np.zeros(self.n), np.zeros(self.n), 0.0, 0)
+
+
+def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
+    """The positions of ``row``'s non-zeros (the first position for a row of zeros, so that every
+    segment has an offset)."""
+    ks = np.flatnonzero(row)
+    return ks if ks.size else np.zeros(1, dtype=np.int64)
 
 
 class ThreadChooser:
@@ -242,12 +417,7 @@ class ThreadChooser:
 class _Stepper:
     def __init__(self, op: CompiledEuler, u: FloatArray) -> None:
         self.op = op
-        if op.format == "csr":
-            self.u = np.array(u, dtype=np.float64)
-            self.buf = np.empty_like(self.u)
-        else:
-            self.u, self.buf = np.zeros(op.size), np.zeros(op.size)
-            self.u[op.pad:op.pad + op.n] = u
+        self.u, self.buf = op._state(u)
 
     def advance(self, c: FloatArray, h: float, steps: int) -> None:
         """``steps`` steps of size ``h`` with the affine part ``c``, in chunks of about 10 ms,
@@ -264,15 +434,11 @@ class _Stepper:
                 k = min(chooser.chunk(nt), steps - done)
                 numba.set_num_threads(nt)
                 start = time.perf_counter()
-                if op.format == "csr":
-                    csr_euler(op.indptr, op.indices, op.data, self.u, c, h, k, self.buf)
-                else:
-                    dia_euler(op.offsets, op.D, self.u, self.buf, op.pad, c, h, k)
+                op._call(self.u, self.buf, c, h, k)
                 chooser.record(nt, (time.perf_counter() - start) / k)
                 done += k
         finally:
             numba.set_num_threads(previous)
 
     def value(self) -> FloatArray:
-        op = self.op
-        return self.u.copy() if op.format == "csr" else self.u[op.pad:op.pad + op.n].copy()
+        return self.op._value(self.u)
