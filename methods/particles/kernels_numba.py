@@ -35,7 +35,6 @@ wanted (:func:`methods.particles.integrators.compiled_euler` does).
 
 from __future__ import annotations
 
-import math
 import time
 
 import numba
@@ -167,9 +166,9 @@ def _own1(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compi
 def segment_euler(seg, groups, offs, coef, up, bp, pad, c, h, steps, tile, acc_size):  # pragma: no cover - compiled
     """``steps`` explicit Euler steps with ``L`` as row segments (see :class:`CompiledEuler`):
     segment ``q`` is rows ``r0 = seg[q, 0]`` to ``r0 + m`` (``m = seg[q, 1]``) on the offsets
-    ``offs[k0:k1]`` (``seg[q, 2:4]``), with the weight of row ``r0 + r``
-    on offset ``k`` at ``coef[c0 + (k - k0) * rs + r]`` (``c0, rs = seg[q, 4:6]``; ``rs = 0``:
-    the rows share their weights). The thread group ``g`` takes segments ``groups[g]`` to
+    ``offs[k0:k1]`` (``seg[q, 2:4]``), with the weight of row ``r0 + r`` on offset ``k`` at
+    ``coef[c0 + (k - k0) * rs + r]`` (``c0, rs = seg[q, 4:6]``; ``rs = 0``: the rows share
+    their weights). The thread group ``g`` takes segments ``groups[g]`` to
     ``groups[g + 1]``. ``up`` holds the state at ``pad:pad + n`` between zero pads, ``bp`` is
     scratch of the same layout; the result is in ``up``."""
     ng = groups.size - 1
@@ -226,20 +225,20 @@ class CompiledEuler:
 
     An operator with few distinct offsets ``j - i`` (at most ``dia_fill`` times its non-zeros
     when stored as diagonals, as a particle lattice in its natural order has) is stored as
-    **row segments** over those offsets, else as CSR:
+    **row segments** over those offsets, else as CSR. Rows are *equal* when they agree with
+    a reference row to ``rtol`` times its largest entry: on the plate's lattice, rows of one
+    class differ by the assembly's round-off (at most 1.3e-13 of their largest entry at
+    1001 x 1001) and rows of different classes by at least 1e-4, so the default
+    ``rtol = 1e-9`` merges exactly the rows that are equal in exact arithmetic.
 
-    * a run of at least ``min_run`` consecutive rows that agree with the run's first row to
-      ``rtol`` times its largest entry (the interior of a lattice line: one stencil) is one
-      *shared* segment, stored as that row's non-zeros once (format ``"stencil"``). On the
-      plate's lattice rows of one class differ by the assembly's round-off (at most 1.3e-13 of
-      their largest entry at 1001 x 1001) and rows of different classes by at least 1e-4, so
-      the default ``rtol = 1e-9`` merges exactly the rows that are equal in exact arithmetic;
-      ``stencil=False`` turns this off;
-    * the other rows form segments of at most ``block`` rows with their own weights, stored as
-      blocked diagonals ``coef[c0 + k m + r]`` (format ``"dia"`` when no run is shared).
+    * A run of at least ``min_run`` consecutive equal rows (the interior of a lattice line:
+      one stencil) is a *shared* segment: the first row's non-zeros, stored once, applied in
+      tiles of ``tile`` rows (format ``"stencil"``).
+    * The other rows form segments of at most ``block`` rows with their own weights, stored as
+      blocked diagonals ``coef[c0 + k m + r]`` (format ``"dia"`` when no row is shared, as
+      with ``stencil=False``).
 
-    The segments are split where the rows are cut into
-    equal shares, one per thread.
+    The segments are split where the rows are cut into equal shares, one per thread.
     """
 
     def __init__(self, L: sparse.spmatrix, dia_fill: float = 1.5, block: int = 16384, stencil: bool = True,
@@ -265,60 +264,29 @@ class CompiledEuler:
         D = np.zeros((n, offsets.size))
         D[rows, np.searchsorted(offsets, offs)] = A.data
         del rows, offs
-        starts = row_runs(D, float(rtol)) if stencil else np.array([0, n], dtype=np.int64)
-        shared = np.diff(starts) >= min_run if stencil else np.zeros(1, dtype=bool)
-        # segments (first row, rows, shared): shared runs, and the rows between them in blocks
-        segments: list[tuple[int, int, bool]] = []
-        own_from = 0
-        for a, b, sh in zip(starts[:-1], starts[1:], shared):
-            if sh:
-                segments += [(r, min(block, a - r), False) for r in range(own_from, a, block)]
-                segments.append((int(a), int(b - a), True))
-                own_from = int(b)
-        segments += [(r, min(block, n - r), False) for r in range(own_from, n, block)]
+        shared, own = _plan(D, stencil, float(rtol), int(min_run))
         threads = numba.get_num_threads()
-        cuts = [round(g * n / threads) for g in range(1, threads)]
-        split = []
-        for a, m, sh in segments:
-            edges = [a, *(x for x in cuts if a < x < a + m), a + m]
-            split += [(p, q - p, sh, p - a, a, m) for p, q in zip(edges[:-1], edges[1:])]
-        table, off_parts, coef_parts = [], [], []
-        nk = nc = 0
-        patterns: dict[tuple[bytes, bytes], tuple[int, int, int]] = {}
-        owned: dict[int, tuple[int, int, int, int]] = {}
-        for p, m, sh, into, a, whole in split:
-            if sh:
-                ks = _nonzero(D[a])
-                w = D[a, ks]
-                key = (ks.tobytes(), w.tobytes())
-                if key not in patterns:
-                    patterns[key] = (nk, nk + ks.size, nc)
-                    off_parts.append(offsets[ks])
-                    coef_parts.append(w)
-                    nk, nc = nk + ks.size, nc + ks.size
-                k0, k1, c0 = patterns[key]
-                table.append((p, m, k0, k1, c0, 0))
-            else:  # a block of rows with their own weights (split pieces share its storage)
-                if a not in owned:
-                    blk = D[a:a + whole]
-                    ks = _nonzero(np.any(blk != 0.0, axis=0))
-                    w = np.ascontiguousarray(blk[:, ks].T)
-                    owned[a] = (nk, nk + ks.size, nc, whole)
-                    off_parts.append(offsets[ks])
-                    coef_parts.append(w.ravel())
-                    nk, nc = nk + ks.size, nc + ks.size * whole
-                k0, k1, c0, rs = owned[a]
-                table.append((p, m, k0, k1, c0 + into, rs))
+        cuts = np.array([round(g * n / threads) for g in range(1, threads)], dtype=np.int64)
+        store = _Store(offsets)
+        pieces = []  # (first row, rows, k0, k1, c0, rs)
+        for r0, m in shared:
+            k0, k1, c0 = store.pattern(D[r0])
+            pieces += [(a, b - a, k0, k1, c0, 0) for a, b in _cut(r0, r0 + m, cuts)]
+        for r0, m in own:
+            for a in range(r0, r0 + m, block):
+                b = min(r0 + m, a + block)
+                k0, k1, c0 = store.rows(D[a:b])
+                pieces += [(p, q - p, k0, k1, c0 + p - a, b - a) for p, q in _cut(a, b, cuts)]
         del D
-        self.seg = np.array(table, dtype=np.int64).reshape(-1, 6)
-        self.groups = np.searchsorted(self.seg[:, 0], [0, *cuts, n]).astype(np.int64)
-        self.groups[-1] = len(table)
-        self.offsets = np.concatenate(off_parts) if off_parts else np.zeros(0, dtype=np.int64)
-        self.coef = np.concatenate(coef_parts) if coef_parts else np.zeros(0)
-        self.format = "stencil" if patterns else "dia"
-        self.shared_rows = int(sum(m for _, m, sh, *_ in split if sh))
+        pieces.sort()
+        self.seg = np.array(pieces, dtype=np.int64).reshape(-1, 6)
+        group_of = np.searchsorted(cuts, self.seg[:, 0], side="right")
+        self.groups = np.searchsorted(group_of, np.arange(threads + 1)).astype(np.int64)
+        self.offsets, self.coef = store.arrays()
+        self.shared_rows = int(sum(m for _, m in shared))
+        self.format = "stencil" if self.shared_rows else "dia"
         self.tile = int(tile)
-        self.acc_size = int(max([tile] + [m for _, m, sh, *_ in split if not sh]))
+        self.acc_size = int(max([tile] + [q[1] for q in pieces if q[5]]))
         # pads: every offset of every segment reads inside the buffer
         self.pad = int(max(-offsets.min(), 0)) + 8
         self.size = n + int(max(offsets.max(), 0)) + 2 * self.pad
@@ -369,6 +337,67 @@ def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
     segment has an offset)."""
     ks = np.flatnonzero(row)
     return ks if ks.size else np.zeros(1, dtype=np.int64)
+
+
+def _cut(a: int, b: int, cuts: npt.NDArray[np.int64]) -> list[tuple[int, int]]:
+    """``[a, b)`` split at the ``cuts`` inside it."""
+    edges = [a, *(int(x) for x in cuts if a < x < b), b]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _plan(D: FloatArray, stencil: bool, rtol: float, min_run: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """The rows of ``D`` as shared runs and as stretches of rows with their own weights, each
+    ``(first row, rows)`` (see :class:`CompiledEuler`)."""
+    n = D.shape[0]
+    if not stencil:
+        return [], [(0, n)]
+    starts = row_runs(D, rtol)
+    shared, own = [], []
+    for a, b in zip(starts[:-1].tolist(), starts[1:].tolist()):
+        if b - a >= min_run:
+            shared.append((a, b - a))
+        elif own and sum(own[-1]) == a:
+            own[-1] = (own[-1][0], own[-1][1] + b - a)
+        else:
+            own.append((a, b - a))
+    return shared, own
+
+
+class _Store:
+    """The offsets and weights of the segments, one flat array each; equal shared patterns
+    are stored once."""
+
+    def __init__(self, offsets: npt.NDArray[np.int64]) -> None:
+        self.all_offsets = offsets
+        self.offs: list[npt.NDArray[np.int64]] = []
+        self.coef: list[FloatArray] = []
+        self.nk = self.nc = 0
+        self.seen: dict[tuple[bytes, bytes], tuple[int, int, int]] = {}
+
+    def _add(self, ks: npt.NDArray[np.int64], w: FloatArray) -> tuple[int, int, int]:
+        at = (self.nk, self.nk + ks.size, self.nc)
+        self.offs.append(self.all_offsets[ks])
+        self.coef.append(w)
+        self.nk, self.nc = self.nk + ks.size, self.nc + w.size
+        return at
+
+    def pattern(self, row: FloatArray) -> tuple[int, int, int]:
+        """``(k0, k1, c0)`` of one row shared by a segment."""
+        ks = _nonzero(row)
+        key = (ks.tobytes(), row[ks].tobytes())
+        if key not in self.seen:
+            self.seen[key] = self._add(ks, row[ks])
+        return self.seen[key]
+
+    def rows(self, block: FloatArray) -> tuple[int, int, int]:
+        """``(k0, k1, c0)`` of a block of rows with their own weights (layout ``[k, r]``)."""
+        ks = _nonzero(np.any(block != 0.0, axis=0))
+        return self._add(ks, np.ascontiguousarray(block[:, ks].T).ravel())
+
+    def arrays(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        if not self.offs:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return np.concatenate(self.offs), np.concatenate(self.coef)
 
 
 class ThreadChooser:
