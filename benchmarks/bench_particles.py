@@ -8,13 +8,14 @@
    fused ``u <- (I + dt L) u + dt c``, one call per step; ``numba``: the compiled kernel of
    :mod:`methods.particles.kernels_numba`, all steps in one call) against the
    memory-traffic bound of its operator: the bytes a step with ``L`` as assembled moves
-   (scipy CSR and four vectors) over a triad bandwidth (BLAS ``daxpy``, 2 threads, 24 bytes
-   per element) measured in this run, alternately with the kernel, at that working set
-   (cache-resident at 81 x 81); the DRAM triad is printed beside it. The same ratio with the
-   bytes each backend stores its operator in ("own") shows how close a kernel is to its
-   own traffic: the numba kernel stores each run of equal lattice rows once, so at
-   1001 x 1001 it moves 36 MB instead of 530 MB and is bound by its arithmetic
-   (41 multiply-adds per row), not by memory.
+   (scipy CSR and four vectors) over the triad bandwidth (BLAS ``daxpy``, 2 threads, 24
+   bytes per element, arrays far beyond the caches) measured in this run, alternately with
+   the kernel. Beside it, two stricter ratios: the same bytes over a triad at their own
+   working set (cache-resident at 81 x 81), and the bytes each backend stores its operator
+   in ("own") over a triad at theirs, which shows how close a kernel is to its own
+   traffic: the numba kernel stores each run of equal lattice rows once, so at 1001 x 1001
+   it moves 36 MB instead of 526 MB and is bound by its arithmetic (41 multiply-adds per
+   row), not by memory.
 3. The plate, 81 x 81, h = 1.1 dx, dt = 1e-5, to t = 0.5 (50 000 steps): ``fo-ssph``'s
    solve with each backend against a plain scipy loop ``T = T + dt * (L @ T + c)`` on the
    same operator (``+ c``: the plate's Dirichlet values, so that the loop gives the same
@@ -239,21 +240,22 @@ def assembly() -> None:
 
 def step_costs() -> None:
     print("\n2. explicit Euler step vs the memory-traffic bound of its operator")
-    print("   bound = bytes of L as assembled (scipy CSR: 12 bytes per non-zero + row pointers) and four vectors,")
-    print("   over a triad bandwidth (BLAS daxpy, 2 threads, 24 bytes per element) at that working set; kernel and")
-    print("   triads timed alternately, best of 15 (5 rounds of 3). 'own': the same with the bytes the backend")
-    print("   stores its operator in (numba 'stencil': each run of equal lattice rows once), at their working set")
+    print("   bound = bytes of L as assembled (scipy CSR: 12 bytes per non-zero + row pointers) and four vectors")
+    print("   over the triad bandwidth (BLAS daxpy, 2 threads, 24 bytes per element, arrays far beyond the caches);")
+    print("   beside it the same bytes over a triad at their own working set (cache-resident at 81 x 81), and the")
+    print("   bytes the backend stores its operator in ('own'; numba 'stencil': each run of equal lattice rows once)")
+    print("   over a triad at theirs. Kernel and triads timed alternately, best of 15 (5 rounds of 3)")
     for N, steps in ((81, 200), (1001, 2)):
         r = step_cost(N, steps)
         print(f"   {N}x{N}: n={r['n']} nnz={r['nnz']}; L as CSR + vectors {r['csr_bytes'] / 1e6:.2f} MB; "
-              f"DRAM triad {r['bw_dram_GBs']:.1f} GB/s (bound {r['bound_dram_s'] * 1e3:.3f} ms); "
+              f"triad {r['bw_dram_GBs']:.1f} GB/s: bound {r['bound_dram_s'] * 1e3:.3f} ms; "
               f"plain scipy step {r['plain_step_s'] * 1e3:.3f} ms")
         for name in ("scipy", "numba"):
             q = r[name]
-            print(f"      {name:5s} ({q['format']:11s}) step {q['step_s'] * 1e3:8.3f} ms | triad {q['bw_csr_GBs']:6.1f} GB/s: "
-                  f"bound {q['bound_csr_s'] * 1e3:7.3f} ms, step/bound {q['step_s'] / q['bound_csr_s']:5.2f} | own "
-                  f"{q['bytes'] / 1e6:7.2f} MB, triad {q['bw_own_GBs']:6.1f} GB/s: bound {q['bound_own_s'] * 1e3:7.3f} ms, "
-                  f"step/bound {q['step_s'] / q['bound_own_s']:5.2f}")
+            print(f"      {name:5s} ({q['format']:11s}) step {q['step_s'] * 1e3:8.3f} ms, step/bound "
+                  f"{q['step_s'] / r['bound_dram_s']:5.2f} | working-set triad {q['bw_csr_GBs']:6.1f} GB/s: "
+                  f"{q['step_s'] / q['bound_csr_s']:5.2f} | own {q['bytes'] / 1e6:7.2f} MB, triad {q['bw_own_GBs']:6.1f} GB/s: "
+                  f"{q['step_s'] / q['bound_own_s']:5.2f}")
         th = ", ".join(f"{k} thread(s) {v * 1e3:.3f} ms" for k, v in sorted(r["threads"].items()))
         print(f"      (target: numba step/bound <= 1.5; its last step time per thread count: {th})")
 

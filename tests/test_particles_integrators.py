@@ -205,7 +205,8 @@ def test_numba_backend_gives_the_scipy_values(problem: str, N: int) -> None:
     pytest.importorskip("numba")
     s_nb, nb = _solve(problem, N, "numba")
     _, sp = _solve(problem, N, "scipy")
-    assert nb.counters["backend"].startswith("numba")
+    # regular lattices: the interior rows of each line share one stencil
+    assert nb.counters["backend"] == "numba-stencil"
     assert nb.counters["steps"] == sp.counters["steps"]
     scale = np.abs(sp.values).max()
     # scipy steps with I + dt L (other rounding); 500 steps of round-off stay far below 1e-12
