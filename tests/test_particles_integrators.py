@@ -205,8 +205,9 @@ def test_numba_backend_gives_the_scipy_values(problem: str, N: int) -> None:
     pytest.importorskip("numba")
     s_nb, nb = _solve(problem, N, "numba")
     _, sp = _solve(problem, N, "scipy")
-    # regular lattices: the interior rows of each line share one stencil
-    assert nb.counters["backend"] == "numba-stencil"
+    # the 2D lattice: the interior rows of each line share one stencil; in 1D the operator has
+    # more diagonals (-2..2) than 1.5 times its non-zeros per row (3), so CSR
+    assert nb.counters["backend"] == ("numba-stencil" if problem == "plate" else "numba-csr")
     assert nb.counters["steps"] == sp.counters["steps"]
     scale = np.abs(sp.values).max()
     # scipy steps with I + dt L (other rounding); 500 steps of round-off stay far below 1e-12
