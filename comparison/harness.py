@@ -10,6 +10,7 @@ problem's reference. Every outcome is a row: one run's failure never stops the o
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import inspect
@@ -101,6 +102,12 @@ def _callable_identity(f: Any) -> str:
     """Source, closure values and defaults of a callable: what decides what it computes."""
     parts = []
     target = getattr(f, "func", f)  # functools.partial
+    if not (inspect.isroutine(target) or inspect.isclass(target)):  # a callable object: its class and state
+        cls = type(target)
+        state = ({f.name: getattr(target, f.name) for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target)
+                 else dict(getattr(target, "__dict__", {})))
+        return "\n".join([f"{cls.__module__}.{cls.__qualname__}", _callable_identity(cls.__call__),
+                           *(f"{k}={_value_identity(x)}" for k, x in sorted(state.items()))])
     try:
         parts.append(inspect.getsource(target))
     except (OSError, TypeError):
@@ -110,7 +117,7 @@ def _callable_identity(f: Any) -> str:
             v = cell.cell_contents
         except ValueError:
             continue
-        parts.append(_callable_identity(v) if callable(v) else repr(v))
+        parts.append(_value_identity(v))
     parts.append(repr(getattr(target, "__defaults__", None)))
     if target is not f:
         parts.append(repr(getattr(f, "args", ())) + repr(getattr(f, "keywords", {})))
@@ -118,10 +125,12 @@ def _callable_identity(f: Any) -> str:
 
 
 def _value_identity(v: Any) -> str:
-    if callable(v):
-        return _callable_identity(v)
+    # boundary conditions first: they are callable, and their repr names their callables by
+    # memory address, which differs from process to process
     if isinstance(v, (Dirichlet, Neumann)):
         return f"{type(v).__name__}({_value_identity(v.value if isinstance(v, Dirichlet) else v.flux)})"
+    if callable(v):
+        return _callable_identity(v)
     return repr(v)
 
 

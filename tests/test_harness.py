@@ -230,3 +230,17 @@ def test_dask_scheduler_address():
     serial = run_study(["slab-1d"], ["fem-skfem"], [11], {"fem-skfem": {"dt": 1e-3}})
     assert study.runs["status"].tolist() == ["ok"]
     assert study.runs["max_error"].iloc[0] == serial.runs["max_error"].iloc[0]  # same run, same number
+
+
+def test_problem_fingerprints_are_the_same_in_every_process() -> None:
+    # run ids (and so the store's reuse of runs) rest on them: nothing process-specific, such
+    # as the memory address in a boundary condition's repr, may enter
+    import subprocess
+    import sys
+
+    code = ("from comparison import list_problems, get_problem\n"
+            "from comparison.harness import problem_fingerprint\n"
+            "print(sorted((n, problem_fingerprint(get_problem(n))) for n in list_problems()))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+            for _ in range(2)]
+    assert runs[0] == runs[1] and "plate" in runs[0]
