@@ -38,9 +38,11 @@ def _parser() -> argparse.ArgumentParser:
                        description="Run PROBLEM with every --solver at every --resolution and write runs.csv, "
                                    "values.csv, report.md, figures and results.sqlite into --out.")
     r.add_argument("problem", metavar="PROBLEM", help="a registered problem (see `heatbench list`)")
-    r.add_argument("--solver", "-s", action="append", required=True, metavar="S", help="a solver; repeat for more")
-    r.add_argument("--resolution", "-n", action="append", metavar="N",
-                   help="points along the shortest edge (>= 3); repeat for more (default 21)")
+    r.add_argument("--solver", "-s", action="extend", nargs="+", required=True, metavar="S",
+                   help="a solver; more after it or in another --solver")
+    r.add_argument("--resolution", "-n", action="extend", nargs="+", metavar="N",
+                   help="points along the shortest edge (>= 3); more after it, comma-separated or in "
+                        "another --resolution (default 21)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="a parameter for every solver that has it, or SOLVER.KEY=VALUE for one; "
                         "comma-separated values are swept (--set seed=0,1,2)")

@@ -67,3 +67,27 @@ def observed_order(h: npt.ArrayLike, e: npt.ArrayLike) -> OrderFit:
     pair = tuple(float(np.log(e[i] / e[i + 1]) / np.log(h[i] / h[i + 1])) if h[i] != h[i + 1] else math.nan
                  for i in range(h.size - 1))
     return OrderFit(float(alpha), float(np.exp(logC)), pair, int(h.size))
+
+
+#: what each convergence verdict means (printed under the tables that use them)
+VERDICTS = ("`meets`: alpha >= expected - 0.3; `below`: lower; `floor` (an implicit time integrator, "
+            "fixed dt): the error changes by less than a factor 2 over N, or stays below 1e-6, so the time "
+            "discretisation (or the reference's accuracy) is measured, not the spatial order; "
+            "`meets, then floor`: a pairwise order reaches the expected one before the error levels off")
+
+
+def convergence_verdict(fit: OrderFit, expected: float | None, errors: npt.ArrayLike, implicit: bool,
+                        slack: float = 0.3) -> str:
+    """:meth:`OrderFit.verdict`, and for an implicit method at a fixed dt that is ``below``:
+    ``"floor"`` when its ``errors`` (coarse to fine) change by less than a factor 2 or all stay
+    below 1e-6 (the backward-Euler time error, or nodally exact values against a reference of
+    about that accuracy, is then what is measured), ``"meets, then floor"`` when a pairwise
+    order reaches the expected one before the error levels off."""
+    v = fit.verdict(expected, slack)
+    e = np.asarray(errors, dtype=float)
+    if v == "below" and implicit and e.size and np.all(e > 0):
+        if e.max() / e.min() < 2.0 or e.max() < 1e-6:
+            return "floor"
+        if expected is not None and fit.pairwise and max(fit.pairwise) >= expected - slack:
+            return "meets, then floor"
+    return v

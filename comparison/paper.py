@@ -1075,22 +1075,10 @@ def convergence(d: Data) -> pd.DataFrame:
 
 def _verdict(fit: metrics.OrderFit | None, expected: float | None, params: Mapping[str, Any],
              errors: pd.Series) -> str:
-    """``meets`` / ``below`` (:meth:`OrderFit.verdict`); for an implicit method that is below,
-    ``floor`` when its error does not change with N (within a factor 2) or stays below 1e-6 —
-    the backward-Euler time error, or nodally exact values against a reference of about that
-    accuracy, is what is measured, not the spatial order — and ``meets, then floor`` when a
-    pairwise order reaches the expected one before the error levels off."""
+    """:func:`metrics.convergence_verdict`, implicit unless the solver steps explicitly."""
     if fit is None:
         return "n/a"
-    v = fit.verdict(expected)
-    implicit = params.get("time_integrator", "theta") == "theta"
-    e = np.asarray(errors, dtype=float)
-    if v == "below" and implicit and np.all(e > 0):
-        if e.max() / e.min() < 2.0 or e.max() < 1e-6:
-            return "floor"
-        if expected is not None and fit.pairwise and max(fit.pairwise) >= expected - 0.3:
-            return "meets, then floor"
-    return v
+    return metrics.convergence_verdict(fit, expected, errors, params.get("time_integrator", "theta") == "theta")
 
 
 def _convergence_section(d: Data, conv: pd.DataFrame, out: Path, problems: Sequence[str],

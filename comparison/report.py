@@ -84,9 +84,15 @@ def convergence_table(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFr
             "problem": problem, "solver": solver, "label": g["label"].iloc[0], "params": params,
             "resolutions": ", ".join(str(int(n)) for n in g["resolution"]), "expected": exp,
             "alpha": fit.alpha, "C": fit.C, "pairwise": ", ".join(f"{a:.2f}" for a in fit.pairwise),
-            "verdict": fit.verdict(exp),
+            "verdict": metrics.convergence_verdict(fit, exp, g[error].astype(float),
+                                                   _stepper(params) == "theta"),
         })
     return pd.DataFrame(rows)
+
+
+def _stepper(params: str) -> str:
+    """The time integrator named in a run's parameters (FEM and EFG: the theta scheme)."""
+    return (json.loads(params) if params else {}).get("time_integrator", "theta")
 
 
 # -- the published values --------------------------------------------------------------------
@@ -216,7 +222,8 @@ def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.Dat
         rows = [[r.label, r.resolutions, fmt(r.expected), fmt(r.alpha, "f2"), fmt(r.C, "t"), r.pairwise, r.verdict]
                 for r in conv.itertuples()]
         lines += ["### Observed order of the max error (e = C dx^alpha)", "",
-                  md_table(["solver", "N", "expected", "alpha (least squares)", "C", "pairwise", "verdict"], rows), ""]
+                  md_table(["solver", "N", "expected", "alpha (least squares)", "C", "pairwise", "verdict"], rows), "",
+                  f"Verdicts: {metrics.VERDICTS}.", ""]
     # CPU times from the paper
     if pub is not None and (pub["quantity"] == "cpu_time").any():
         cpu = pub[pub["quantity"] == "cpu_time"]

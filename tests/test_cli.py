@@ -69,3 +69,17 @@ def test_list_shows_availability():
     assert r.returncode == 0
     assert "slab-1d" in r.stdout and "plate" in r.stdout
     assert "fem-skfem" in r.stdout and "available" in r.stdout
+
+
+def test_resolutions_and_solvers_in_every_spelling(tmp_path):
+    # `-n 11 21`, `-n 11 -n 21` and `-n 11,21` are the same study; so are `-s a b` and `-s a -s b`
+    counts = []
+    for k, extra in enumerate((["-s", "fem-skfem", "fem-dolfinx", "-n", "5", "7"],
+                               ["-s", "fem-skfem", "-s", "fem-dolfinx", "-n", "5", "-n", "7"],
+                               ["-s", "fem-skfem", "fem-dolfinx", "-n", "5,7"])):
+        out = tmp_path / str(k)
+        assert main(["run", "slab-1d", *extra, "--times", "0.01", "--out", str(out), "--no-progress"]) == 0
+        runs = pd.read_csv(out / "runs.csv")
+        counts.append(sorted(zip(runs["solver"], runs["resolution"])))
+    assert counts[0] == counts[1] == counts[2] == sorted(
+        (s, n) for s in ("fem-skfem", "fem-dolfinx") for n in (5, 7))

@@ -244,3 +244,22 @@ def test_problem_fingerprints_are_the_same_in_every_process() -> None:
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
             for _ in range(2)]
     assert runs[0] == runs[1] and "plate" in runs[0]
+
+
+@pytest.mark.parametrize(
+    ("errors", "implicit", "verdict"),
+    [
+        ([4e-2, 1e-2, 2.5e-3], True, "meets"),  # order 2
+        ([4e-2, 2e-2, 1e-2], True, "below"),  # order 1, still falling by 2 per halving
+        ([2.6e-4, 2.7e-4, 2.7e-4], True, "floor"),  # flat: the time error of a fixed dt
+        ([2.6e-4, 2.7e-4, 2.7e-4], False, "below"),  # an explicit method has no such excuse
+        ([4e-2, 1e-2, 8e-3], True, "meets, then floor"),  # order 2, then levels off
+        ([3e-7, 2e-7, 4e-8], True, "floor"),  # at a reference's accuracy
+    ],
+)
+def test_convergence_verdicts(errors, implicit, verdict) -> None:
+    from comparison import metrics
+
+    h = [0.1, 0.05, 0.025]
+    fit = metrics.observed_order(h, errors)
+    assert metrics.convergence_verdict(fit, 2.0, errors, implicit) == verdict
