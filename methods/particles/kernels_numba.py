@@ -15,8 +15,8 @@ picks one):
   away from the boundary every row is the same stencil, so a run of equal rows is stored
   once (its non-zero weights) and applied to the run in tiles of 512 rows, the weights in
   registers (format ``"stencil"``: at 1001 x 1001 the plate's 41-point operator, 327 MB as
-  diagonals, takes 0.3 MB, and a step moves little more than its four vectors). The other
-  rows are blocked diagonals, ``coef[c0 + k m + r] = L[i, i + off[k]]`` for the block's
+  diagonals, takes 3.6 MB, nearly all of it the 0.8 % of rows near the sides, and a step
+  moves little more than its four vectors, 32 MB). The other rows are blocked diagonals, ``coef[c0 + k m + r] = L[i, i + off[k]]`` for the block's
   ``m`` rows ``i = r0 + r`` (zero where absent): one contiguous stream, read once per
   step, eight diagonals per pass over the block while its result stays in L2 (format
   ``"dia"`` when no run is shared). The state lives in a zero-padded buffer, so every
