@@ -16,10 +16,11 @@ picks one):
   once (its non-zero weights) and applied to the run in tiles of 512 rows, the weights in
   registers (format ``"stencil"``: at 1001 x 1001 the plate's 41-point operator, 327 MB as
   diagonals, takes 3.6 MB, nearly all of it the 0.8 % of rows near the sides, and a step
-  moves little more than its four vectors, 32 MB). The other rows are blocked diagonals, ``coef[c0 + k m + r] = L[i, i + off[k]]`` for the block's
-  ``m`` rows ``i = r0 + r`` (zero where absent): one contiguous stream, read once per
-  step, eight diagonals per pass over the block while its result stays in L2 (format
-  ``"dia"`` when no run is shared). The state lives in a zero-padded buffer, so every
+  moves little more than its four vectors, 32 MB). The other rows are blocked diagonals,
+  ``coef[c0 + k m + r] = L[i, i + off[k]]`` for the block's ``m`` rows ``i = r0 + r``
+  (zero where absent): one contiguous stream, read once per step, eight diagonals per
+  pass over the block while its result stays in L2 (format ``"dia"`` when no run is
+  shared). The state lives in a zero-padded buffer, so every
   diagonal of every segment is a plain vectorisable loop.
 
 With the offsets in increasing order all segments add the products of a row in increasing
