@@ -147,16 +147,35 @@ def problem_fingerprint(problem: Problem) -> str:
     return hashlib.sha256("\x1f".join(items).encode()).hexdigest()[:16]
 
 
+def _source_modules(cls: type) -> list[str]:
+    """The modules of ``cls`` and its base classes (the framework's own excepted), and the
+    modules of their package that they import, transitively (a helper module of ``methods``
+    that a solver imports from is part of what it computes)."""
+    todo = [k.__module__ for k in cls.__mro__
+            if k.__module__ != "builtins" and k.__module__.split(".")[0] not in {"comparison", "abc"}]
+    seen: list[str] = []
+    while todo:
+        name = todo.pop()
+        module = sys.modules.get(name)
+        if name in seen or module is None:
+            continue
+        seen.append(name)
+        top = name.split(".")[0]
+        for value in vars(module).values():
+            used = value.__name__ if inspect.ismodule(value) else getattr(value, "__module__", None)
+            if isinstance(used, str) and used.split(".")[0] == top and used not in seen:
+                todo.append(used)
+    return seen
+
+
 @functools.cache
 def code_version(cls: type[Solver]) -> str:
-    """A hash of the solver's source: the modules of its class and of its base classes
-    (the framework's own excepted), and the whole package of a method package below ``methods``."""
+    """A hash of the solver's source: the modules of its class and of its base classes (the
+    framework's own excepted) and the modules of their package that they import, and the whole
+    package of a method package below ``methods``."""
     h = hashlib.sha256(HARNESS_VERSION.encode())
     files: set[Path] = set()
-    for klass in cls.__mro__:
-        name = klass.__module__
-        if name == "builtins" or name.split(".")[0] in {"comparison", "abc"}:
-            continue
+    for name in _source_modules(cls):
         path = getattr(sys.modules.get(name), "__file__", None)
         if not path:
             continue

@@ -48,6 +48,8 @@ from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
 
+from .schedule import time_steps
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 
@@ -927,26 +929,21 @@ class EFGSolver(Solver):
         a = spla.splu(self.Phi_nodes.tocsc()).solve(T0)  # u^h(x_I) = T0(x_I)
         K0 = self._conductivity(a)
         self._kmax = float(abs(K0).max()) if K0.nnz else 1.0
-        t, steps, iterations = 0.0, 0, 0
+        steps, iterations = 0, 0
         out = []
         F_old = self._load(0.0)
-        for t_out in problem.output_times:
-            # whole steps of dt, the last one shortened so that it lands exactly on t_out
-            t_start = t
-            n_steps = max(1, int(np.ceil((t_out - t_start) / p["dt"] - 1e-9)))
-            for k in range(1, n_steps + 1):
-                t_new = t_out if k == n_steps else t_start + k * p["dt"]
-                dt = t_new - t
-                F_new = self._load(t_new)
-                g = self._g(t_new)
-                if problem.is_linear:
-                    a = self._linear_step(a, dt, F_old, F_new, g)
-                else:
-                    a, its = self._nonlinear_step(a, dt, F_old, F_new, g, t_new)
-                    iterations += its
-                t, F_old = t_new, F_new
-                steps += 1
-            out.append(a.copy())
+        for t_new, dt, at_output in time_steps(problem.output_times, p["dt"]):
+            F_new = self._load(t_new)
+            g = self._g(t_new)
+            if problem.is_linear:
+                a = self._linear_step(a, dt, F_old, F_new, g)
+            else:
+                a, its = self._nonlinear_step(a, dt, F_old, F_new, g, t_new)
+                iterations += its
+            F_old = F_new
+            steps += 1
+            if at_output is not None:
+                out.append(a.copy())
         coeffs = np.array(out)
         values = (self.Phi_nodes @ coeffs.T).T
         counters = dict(self.counters, steps=steps, factorizations=len(self._factors))

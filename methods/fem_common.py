@@ -3,8 +3,7 @@ the problems they support and their expected order. No back end is imported here
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 from comparison.problem import Problem
@@ -72,22 +71,3 @@ class LagrangeFem(Solver):
         self.problem = problem
         self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
         return p
-
-
-def time_steps(output_times: tuple[float, ...], dt: float) -> Iterator[tuple[float, float, int | None]]:
-    """Yield ``(t_new, h, output_index | None)`` for the march through ``output_times``.
-
-    Steps of ``dt`` from the previous output time, the last one before each output time
-    shortened to land on it exactly; a step within 1e-9 relative of ``dt`` counts as ``dt`` (so
-    that it reuses the factorised system).
-    """
-    t0 = 0.0
-    for i, t_out in enumerate(output_times):
-        n = max(1, int(math.ceil((t_out - t0) / dt - 1e-9)))
-        for j in range(1, n + 1):
-            if j < n:
-                yield t0 + j * dt, dt, None
-            else:
-                h = t_out - (t0 + (n - 1) * dt)
-                yield t_out, (dt if abs(h - dt) <= 1e-9 * dt else h), i
-        t0 = t_out

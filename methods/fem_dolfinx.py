@@ -71,7 +71,8 @@ from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
 
-from .fem_common import CELL_CHOICES, CELLS, LagrangeFem, time_steps
+from .fem_common import CELL_CHOICES, CELLS, LagrangeFem
+from .schedule import time_steps
 
 FloatArray = npt.NDArray[np.float64]
 

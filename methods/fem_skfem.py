@@ -40,7 +40,8 @@ from comparison.problem import Box, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 
-from .fem_common import CELL_CHOICES, LagrangeFem, time_steps
+from .fem_common import CELL_CHOICES, LagrangeFem
+from .schedule import time_steps
 
 FloatArray = npt.NDArray[np.float64]
 

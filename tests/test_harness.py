@@ -263,3 +263,12 @@ def test_convergence_verdicts(errors, implicit, verdict) -> None:
     h = [0.1, 0.05, 0.025]
     fit = metrics.observed_order(h, errors)
     assert metrics.convergence_verdict(fit, 2.0, errors, implicit) == verdict
+
+
+@pytest.mark.parametrize("solver", ["fo-ssph", "efg", "fem-skfem"])
+def test_code_version_covers_the_helper_modules_a_solver_imports(solver: str) -> None:
+    # all three march by methods/schedule.py; a change there must not reuse their stored runs
+    from comparison import get_solver
+    from comparison.harness import _source_modules
+
+    assert "methods.schedule" in _source_modules(get_solver(solver))

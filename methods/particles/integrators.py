@@ -46,6 +46,8 @@ from scipy.sparse import linalg as spla
 
 from comparison.solver import ParameterError
 
+from ..schedule import intervals
+
 FloatArray = npt.NDArray[np.float64]
 
 INTEGRATORS: tuple[str, ...] = ("euler", "rk4", "theta", "exponential")
@@ -187,17 +189,6 @@ def stable_step(method: str, lam: complex) -> float:
 
 
 # -- stepping -----------------------------------------------------------------------------
-def _intervals(times: FloatArray, t0: float, dt: float) -> list[tuple[float, int, float]]:
-    """Per output interval ``(start, full steps, last step)``: ``full`` steps of ``dt`` then one
-    step of ``last`` in ``(0, dt]`` that lands exactly on the output time."""
-    out = []
-    t = t0
-    for T in times:
-        span = T - t
-        k = max(1, math.ceil(span / dt - 1e-9))
-        out.append((t, k - 1, span - (k - 1) * dt))
-        t = T
-    return out
 
 
 class FusedStep:
@@ -354,8 +345,8 @@ def integrate(
             stepper = compiled_euler(system).stepper(u)
             report.counters["backend"] = "numba-" + system.compiled.format
             c = system.c(0.0) if system.affine_constant else None
-            for k, (t, full, last) in enumerate(_intervals(times, 0.0, dt)):
-                if abs(last - dt) <= 1e-9 * dt:
+            for k, (t, full, last) in enumerate(intervals(times, dt)):
+                if last == dt:  # (within schedule.SNAP of dt: taken as dt)
                     full, last = full + 1, 0.0
                 if c is not None:  # all full steps of the interval in one call
                     stepper.advance(c, dt, full)
@@ -372,11 +363,11 @@ def integrate(
             report.counters["backend"] = "scipy-" + fused.format
             b = dt * c
             buf = np.empty_like(u)
-            for k, (_, full, last) in enumerate(_intervals(times, 0.0, dt)):
+            for k, (_, full, last) in enumerate(intervals(times, dt)):
                 for _ in range(full):
                     fused(u, b, buf)
                     u, buf = buf, u
-                if abs(last - dt) <= 1e-9 * dt:
+                if last == dt:
                     fused(u, b, buf)
                     u, buf = buf, u
                 else:
@@ -385,7 +376,7 @@ def integrate(
                 values[k] = u
         else:
             f = system.rhs
-            for k, (t, full, last) in enumerate(_intervals(times, 0.0, dt)):
+            for k, (t, full, last) in enumerate(intervals(times, dt)):
                 for s in range(full):
                     u = u + dt * f(t + s * dt, u)
                 u = u + last * f(t + full * dt, u)
@@ -401,7 +392,7 @@ def integrate(
             k4 = f(t + h, u + h * k3)
             return u + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-        for k, (t, full, last) in enumerate(_intervals(times, 0.0, dt)):
+        for k, (t, full, last) in enumerate(intervals(times, dt)):
             for s in range(full):
                 u = rk4(t + s * dt, u, dt)
             u = rk4(t + full * dt, u, last)
@@ -419,7 +410,7 @@ def integrate(
             rhs = u + h * (1 - theta) * (L @ u) + h * ((1 - theta) * system.c(t) + theta * system.c(t + h))
             return lus[key].solve(rhs)
 
-        for k, (t, full, last) in enumerate(_intervals(times, 0.0, dt)):
+        for k, (t, full, last) in enumerate(intervals(times, dt)):
             for s in range(full):
                 u = step(t + s * dt, u, dt)
             u = step(t + full * dt, u, last)
@@ -442,7 +433,7 @@ def integrate(
                 u = expstep(t, u, T - t)
                 steps += 1
             else:
-                for (t0, full, last) in _intervals(np.array([T]), t, dt):
+                for (t0, full, last) in intervals([T], dt, t0=t):
                     for s in range(full):
                         u = expstep(t0 + s * dt, u, dt)
                     u = expstep(t0 + full * dt, u, last)
