@@ -234,3 +234,37 @@ def test_unknown_backend_is_refused() -> None:
     s = _system(_laplacian_1d(5), np.zeros(5))
     with pytest.raises(ParameterError, match="'cuda'"):
         integrate(s, np.ones(5), np.array([0.01]), "euler", dt=1e-4, backend="cuda")
+
+
+def test_compiled_euler_edge_cases() -> None:
+    kn = pytest.importorskip("methods.particles.kernels_numba")
+    u, c = np.arange(5.0), np.ones(5)
+    # no stored entries: u + h c per step (CSR; the row segments need an offset)
+    E = kn.CompiledEuler(sparse.csr_matrix((5, 5)))
+    assert E.format == "csr" and np.allclose(E.run(u, c, 0.5, 2), u + 1.0)
+    with pytest.raises(ValueError, match="steps=-1"):
+        E.run(u, c, 0.5, -1)
+    # a row of NaN is never merged with its neighbours' stencil
+    L = sparse.lil_matrix(_laplacian_1d(60))
+    L[30, 29:32] = np.nan
+    E = kn.CompiledEuler(sparse.csr_matrix(L), min_run=4)
+    out = E.run(np.ones(60), np.zeros(60), 1e-6, 1)
+    assert np.isnan(out[30]) and np.isfinite(np.delete(out, 30)).all()
+
+
+def test_compiled_euler_with_more_threads_than_rows() -> None:
+    # the thread cuts of 3 rows over 4 threads repeat; no empty segment may stop a thread's share
+    code = ("import numpy as np, numba; from scipy import sparse\n"
+            "from methods.particles.kernels_numba import CompiledEuler\n"
+            "L = sparse.diags([[1.0, 1.0], [-2.0, -2.0, -2.0], [1.0, 1.0]], [-1, 0, 1], format='csr')\n"
+            "u = np.array([1.0, 2.0, 3.0]); c = np.zeros(3)\n"
+            "E = CompiledEuler(L, stencil=False)\n"
+            "print(np.abs(E.run(u, c, 0.1, 1) - (u + 0.1 * (L @ u))).max(), len(E.seg))\n")
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, NUMBA_NUM_THREADS="4")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    err, segments = r.stdout.split()
+    assert float(err) <= 1e-15 and int(segments) >= 1

@@ -83,7 +83,7 @@ def row_runs(D, rtol):  # pragma: no cover - compiled
     tol = rtol * np.abs(D[0]).max() if n else 0.0
     for i in range(1, n):
         for k in range(nd):
-            if abs(D[i, k] - D[first, k]) > tol:
+            if not abs(D[i, k] - D[first, k]) <= tol:  # (a NaN is never equal)
                 first = i
                 starts.append(i)
                 tol = rtol * np.abs(D[i]).max()
@@ -253,7 +253,7 @@ class CompiledEuler:
         offs = A.indices.astype(np.int64) - rows
         offsets = np.unique(offs)
         self.threads = ThreadChooser()
-        if not (n and offsets.size * n <= dia_fill * max(A.nnz, 1)):
+        if not (n and offsets.size and offsets.size * n <= dia_fill * A.nnz):
             self.format = "csr"
             # unsigned column indices: numba then skips the negative-index wraparound test
             # (twice as fast); the row pointers as intp
@@ -267,7 +267,8 @@ class CompiledEuler:
         del rows, offs
         shared, own = _plan(D, stencil, float(rtol), int(min_run))
         threads = numba.get_num_threads()
-        cuts = np.array([round(g * n / threads) for g in range(1, threads)], dtype=np.int64)
+        # the cuts between the threads' shares (distinct: more threads than rows leave some idle)
+        cuts = np.unique([round(g * n / threads) for g in range(1, threads)]).astype(np.int64)
         store = _Store(offsets)
         pieces = []  # (first row, rows, k0, k1, c0, rs)
         for r0, m in shared:
@@ -300,6 +301,8 @@ class CompiledEuler:
         return int(self._bytes + 4 * 8 * self.n)
 
     def _call(self, u: FloatArray, buf: FloatArray, c: FloatArray, h: float, steps: int) -> None:
+        if steps < 0:
+            raise ValueError(f"steps={steps!r} must not be negative")
         if self.format == "csr":
             csr_euler(self.indptr, self.indices, self.data, u, c, h, steps, buf)
         else:
