@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +37,11 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run one problem with one or more solvers",
                        description="Run PROBLEM with every --solver at every --resolution and write runs.csv, "
                                    "values.csv, report.md, figures and results.sqlite into --out.")
-    r.add_argument("problem", metavar="PROBLEM", help="a registered problem (see `heatbench list`)")
-    r.add_argument("--solver", "-s", action="extend", nargs="+", required=True, metavar="S",
-                   help="a solver; more after it or in another --solver")
+    r.add_argument("problem", metavar="PROBLEM", nargs="?", help="a registered problem (see `heatbench list`)")
+    r.add_argument("--solver", "-s", action="append", required=True, metavar="S",
+                   help="a solver; repeat for more (or S1,S2)")
     r.add_argument("--resolution", "-n", action="extend", nargs="+", metavar="N",
-                   help="points along the shortest edge (>= 3); more after it, comma-separated or in "
+                   help="points along the shortest edge (>= 3); several after it, comma-separated or in "
                         "another --resolution (default 21)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="a parameter for every solver that has it, or SOLVER.KEY=VALUE for one; "
@@ -126,10 +126,17 @@ def _raw(v: str) -> Any:
     return v.strip()
 
 
+def _unique(items: Iterable[Any]) -> list[Any]:
+    """``items`` without repeats, in their first order (a run is asked for once)."""
+    return list(dict.fromkeys(items))
+
+
 def _resolutions(raw: Sequence[str] | None) -> list[int]:
     out = []
     for item in raw or ["21"]:
-        for part in str(item).split(","):
+        for part in (p.strip() for p in str(item).split(",")):
+            if not part:  # "5," or "5, 7"
+                continue
             try:
                 f = float(part)
             except ValueError:
@@ -137,7 +144,7 @@ def _resolutions(raw: Sequence[str] | None) -> list[int]:
             if not f.is_integer() or f < 3:
                 raise InputError(f"--resolution {part!r} must be an integer of at least 3")
             out.append(int(f))
-    return out
+    return _unique(out)
 
 
 def _times(raw: str | None) -> tuple[float, ...] | None:
@@ -195,19 +202,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .harness import run_study
     from .registry import get_problem, get_solver
 
+    if args.problem is None:  # `run -n 5 7 plate`: the resolutions took the problem's name
+        from .registry import list_problems
+
+        named = [r for r in args.resolution or () if r in list_problems()]
+        raise InputError("PROBLEM is missing" + (f" ({named[0]!r} was read as a --resolution; PROBLEM comes first: "
+                                                 f"heatbench run {named[0]} --resolution N ...)" if named else ""))
     problem = get_problem(args.problem)
     times = _times(args.times)
     if times:
         problem = problem.with_(output_times=times)
-    for s in args.solver:
+    solvers = _unique(part for item in args.solver for part in item.split(",") if part)
+    for s in solvers:
         get_solver(s)
     resolutions = _resolutions(args.resolution)
-    params = parse_sets(args.sets, args.solver)
+    params = parse_sets(args.sets, solvers)
     out = Path(args.out or f"results/{args.problem}")
     root = _mpi_rank() == 0
     if root:
         out.mkdir(parents=True, exist_ok=True)
-    study = run_study([problem], args.solver, resolutions, params, executor=args.executor,
+    study = run_study([problem], solvers, resolutions, params, executor=args.executor,
                       store=out / "results.sqlite" if root else None, scheduler=args.scheduler, workers=args.workers,
                       timeout=args.timeout, progress=not args.no_progress)
     if not root:

@@ -72,14 +72,21 @@ def test_list_shows_availability():
 
 
 def test_resolutions_and_solvers_in_every_spelling(tmp_path):
-    # `-n 11 21`, `-n 11 -n 21` and `-n 11,21` are the same study; so are `-s a b` and `-s a -s b`
+    # `-n 5 7`, `-n 5 -n 7` and `-n 5,7` are the same study, as are `-s a -s b` and `-s a,b`;
+    # options may come before PROBLEM when they take one value; repeats run once
+    spellings = (["slab-1d", "-s", "fem-skfem", "-s", "fem-dolfinx", "-n", "5", "7"],
+                 ["-s", "fem-skfem,fem-dolfinx", "slab-1d", "-n", "5", "-n", "7", "-n", "7"],
+                 ["slab-1d", "-s", "fem-skfem", "-s", "fem-dolfinx", "-s", "fem-skfem", "-n", "5, 7"])
     counts = []
-    for k, extra in enumerate((["-s", "fem-skfem", "fem-dolfinx", "-n", "5", "7"],
-                               ["-s", "fem-skfem", "-s", "fem-dolfinx", "-n", "5", "-n", "7"],
-                               ["-s", "fem-skfem", "fem-dolfinx", "-n", "5,7"])):
+    for k, args in enumerate(spellings):
         out = tmp_path / str(k)
-        assert main(["run", "slab-1d", *extra, "--times", "0.01", "--out", str(out), "--no-progress"]) == 0
+        assert main(["run", *args, "--times", "0.01", "--out", str(out), "--no-progress"]) == 0
         runs = pd.read_csv(out / "runs.csv")
         counts.append(sorted(zip(runs["solver"], runs["resolution"])))
     assert counts[0] == counts[1] == counts[2] == sorted(
         (s, n) for s in ("fem-skfem", "fem-dolfinx") for n in (5, 7))
+
+
+def test_a_problem_after_resolutions_is_named_in_the_error(capsys, tmp_path):
+    assert main(["run", "-s", "fem-skfem", "-n", "5", "slab-1d", "--out", str(tmp_path)]) == 2
+    assert "PROBLEM comes first" in capsys.readouterr().err
