@@ -10,7 +10,6 @@ problem's reference. Every outcome is a row: one run's failure never stops the o
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 import hashlib
 import inspect
@@ -34,7 +33,8 @@ import numpy as np
 import pandas as pd
 
 from . import metrics
-from .problem import Dirichlet, Neumann, Problem, evaluate_field, line_points
+from .fingerprint import problem_fingerprint
+from .problem import Problem, evaluate_field, line_points
 from .registry import UnknownNameError, get_problem, get_reference, get_solver
 from .solver import Solver
 
@@ -96,55 +96,6 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, (tuple, set)):
         return list(o)
     return repr(o)
-
-
-def _callable_identity(f: Any) -> str:
-    """Source, closure values and defaults of a callable: what decides what it computes."""
-    parts = []
-    target = getattr(f, "func", f)  # functools.partial
-    if not (inspect.isroutine(target) or inspect.isclass(target)):  # a callable object: its class and state
-        cls = type(target)
-        state = ({f.name: getattr(target, f.name) for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target)
-                 else dict(getattr(target, "__dict__", {})))
-        return "\n".join([f"{cls.__module__}.{cls.__qualname__}", _callable_identity(cls.__call__),
-                           *(f"{k}={_value_identity(x)}" for k, x in sorted(state.items()))])
-    try:
-        parts.append(inspect.getsource(target))
-    except (OSError, TypeError):
-        parts.append(f"{getattr(target, '__module__', '')}.{getattr(target, '__qualname__', repr(target))}")
-    for cell in getattr(target, "__closure__", None) or ():
-        try:
-            v = cell.cell_contents
-        except ValueError:
-            continue
-        parts.append(_value_identity(v))
-    parts.append(repr(getattr(target, "__defaults__", None)))
-    if target is not f:
-        parts.append(repr(getattr(f, "args", ())) + repr(getattr(f, "keywords", {})))
-    return "\n".join(parts)
-
-
-def _value_identity(v: Any) -> str:
-    # boundary conditions first: they are callable, and their repr names their callables by
-    # memory address, which differs from process to process
-    if isinstance(v, (Dirichlet, Neumann)):
-        return f"{type(v).__name__}({_value_identity(v.value if isinstance(v, Dirichlet) else v.flux)})"
-    if callable(v):
-        return _callable_identity(v)
-    return repr(v)
-
-
-def problem_fingerprint(problem: Problem) -> str:
-    """A hash of everything that decides a problem's solution (callables by their source)."""
-    m = problem.material
-    items = [
-        problem.name, repr(problem.domain), _value_identity(m.conductivity), repr(m.heat_capacity),
-        repr(sorted((s, _value_identity(c)) for s, c in problem.boundary.items())),
-        _value_identity(problem.initial), _value_identity(problem.source), repr(problem.output_times),
-        _value_identity(problem.exact), repr(sorted(problem.probes.items())), repr(sorted(problem.lines.items())),
-        repr(problem.reference), repr(sorted(problem.defaults.items())),
-    ]
-    return hashlib.sha256("\x1f".join(items).encode()).hexdigest()[:16]
 
 
 def _source_modules(cls: type) -> list[str]:
