@@ -30,7 +30,8 @@ class LagrangeFem(Solver):
 
     @classmethod
     def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """The defaults merged with ``params``; also checks theta, the positive numbers and the iterations."""
+        """The defaults merged with ``params``; also checks theta, the positive numbers, the iterations
+        and the start-up steps."""
         params = dict(params or {})
         if "cell" in params and (params["cell"] is None or params["cell"] == "None"):
             params["cell"] = "auto"
@@ -44,6 +45,8 @@ class LagrangeFem(Solver):
                 raise ParameterError(f"{cls.name}: {key}={p[key]!r} must be positive")
         if p["max_iterations"] < 1:
             raise ParameterError(f"{cls.name}: max_iterations={p['max_iterations']!r} must be at least 1")
+        if p["startup_steps"] < 0:
+            raise ParameterError(f"{cls.name}: startup_steps={p['startup_steps']!r} must not be negative")
         return p
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:

@@ -58,7 +58,7 @@ import hashlib
 import math
 import os
 import re
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,7 +72,7 @@ from comparison.solution import Solution
 from comparison.solver import ParameterError
 
 from .fem_common import CELL_CHOICES, CELLS, LagrangeFem
-from .schedule import time_steps
+from .schedule import rannacher_steps, time_steps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -89,21 +89,6 @@ class ConvergenceError(RuntimeError):
 
 
 # -- pure helpers ----------------------------------------------------------------------------
-def rannacher_steps(
-    steps: Iterator[tuple[float, float, int | None]], n: int
-) -> Iterator[tuple[float, float, float | None, int | None]]:
-    """Rannacher start-up: the first ``n`` steps are each replaced by two backward Euler half steps.
-
-    Yields ``(t_new, h, theta_override | None, output_index | None)``; ``theta_override`` is 1
-    for the half steps and None for the ordinary ones. Damps the stiff modes that Crank-Nicolson
-    leaves undamped after non-smooth initial data (Rannacher, Numer. Math. 43 (1984) 309-327).
-    """
-    for k, (t, h, out) in enumerate(steps):
-        if k < n:
-            yield t - 0.5 * h, 0.5 * h, 1.0, None
-            yield t, 0.5 * h, 1.0, out
-        else:
-            yield t, h, None, out
 
 
 def q2_grid_weights(x: FloatArray, lower: float, h: float, n_cells: int) -> tuple[npt.NDArray[np.intp], FloatArray]:
@@ -329,14 +314,6 @@ class FemDolfinx(LagrangeFem):
         "linear_solver": ("lu", "cg"),
         "lu_package": ("auto", "petsc", "mumps", "superlu_dist"),
     }
-
-    @classmethod
-    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """The defaults merged with ``params``; also checks the ranges of the numbers."""
-        p = super().resolve(params)
-        if p["startup_steps"] < 0:
-            raise ParameterError(f"{cls.name}: startup_steps={p['startup_steps']!r} must not be negative")
-        return p
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
         """Any 1D-3D box problem with a fitting ``cell``; k(T) must be expressible in UFL (arithmetic on T)."""

@@ -41,7 +41,7 @@ from comparison.registry import register_solver
 from comparison.solution import Solution
 
 from .fem_common import CELL_CHOICES, LagrangeFem
-from .schedule import time_steps
+from .schedule import rannacher_steps, time_steps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -198,6 +198,9 @@ class FemSkfem(LagrangeFem):
         1 backward Euler, 0.5 Crank-Nicolson.
     dt : float
         Time step; the last step before each output time is shortened to land on it.
+    startup_steps : int
+        Rannacher start-up: the first ``startup_steps`` steps are each taken as two backward
+        Euler half steps (0: none). Keeps Crank-Nicolson second order after rough data.
     nonlinear_solver : "newton" | "picard"
     nonlinear_tol : float
         A step has converged when the max-norm of the update is below ``nonlinear_tol * max(1, |T|_max)``.
@@ -216,6 +219,7 @@ class FemSkfem(LagrangeFem):
         "cell": "auto",
         "theta": 1.0,
         "dt": 1e-4,
+        "startup_steps": 0,
         "nonlinear_solver": "newton",
         "nonlinear_tol": 1e-10,
         "max_iterations": 50,
@@ -258,7 +262,7 @@ class FemSkfem(LagrangeFem):
         self._steady_load = not callable(problem.source) and not any(
             callable(getattr(problem.condition(s), "flux", None)) for s in self.flux_ops
         )
-        self._steppers: dict[float, _Stepper] = {}
+        self._steppers: dict[tuple[float, float], _Stepper] = {}
 
     # -- pieces of the step ---------------------------------------------------------------
     def load(self, t: float) -> FloatArray:
@@ -270,11 +274,11 @@ class FemSkfem(LagrangeFem):
             F += ops.load(self.problem.condition(side)(ops.points, t))
         return F
 
-    def stepper(self, h: float) -> _Stepper:
-        """The factorised linear step for step size ``h`` (cached; one per distinct ``h``)."""
-        key = float(f"{h:.12g}")
+    def stepper(self, h: float, theta: float) -> _Stepper:
+        """The factorised linear step for step size ``h`` and ``theta`` (cached; one per pair)."""
+        key = (float(f"{h:.12g}"), float(theta))
         if key not in self._steppers:
-            theta, I, D = self.params["theta"], self.free_dofs, self.dirichlet_dofs
+            I, D = self.free_dofs, self.dirichlet_dofs
             A = (self.M / h + theta * self.K).tocsr()
             E = (self.M / h - (1.0 - theta) * self.K).tocsr()
             A_II = A[I][:, I].tocsc()
@@ -282,16 +286,18 @@ class FemSkfem(LagrangeFem):
             self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz)
         return self._steppers[key]
 
-    def linear_step(self, T: FloatArray, h: float, g: FloatArray, F_theta: FloatArray) -> FloatArray:
-        """One theta step of the linear system, Dirichlet values ``g`` at the new time."""
-        s = self.stepper(h)
+    def linear_step(self, T: FloatArray, h: float, g: FloatArray, F_theta: FloatArray,
+                    theta: float | None = None) -> FloatArray:
+        """One theta step of the linear system (``theta``: the parameter's unless given),
+        Dirichlet values ``g`` at the new time."""
+        s = self.stepper(h, self.params["theta"] if theta is None else theta)
         out = np.empty_like(T)
         out[self.dirichlet_dofs] = g
         out[self.free_dofs] = s.solve(s.explicit @ T + F_theta[self.free_dofs] - s.coupling @ g)
         return out
 
     def nonlinear_step(
-        self, T_old: FloatArray, h: float, t: float, g: FloatArray, F_theta: FloatArray
+        self, T_old: FloatArray, h: float, t: float, g: FloatArray, F_theta: FloatArray, theta: float | None = None
     ) -> tuple[FloatArray, int]:
         """One theta step with k(T): Newton (Jacobian M/h + theta (K(T) + C(T))) or Picard
         (M/h + theta K(T)) iterations on the residual
@@ -301,7 +307,8 @@ class FemSkfem(LagrangeFem):
         Returns the new state and the number of iterations.
         """
         material, ops = self.problem.material, self.ops
-        theta, I, D = self.params["theta"], self.free_dofs, self.dirichlet_dofs
+        theta = self.params["theta"] if theta is None else theta
+        I, D = self.free_dofs, self.dirichlet_dofs
         tol, newton = self.params["nonlinear_tol"], self.params["nonlinear_solver"] == "newton"
         N_old = ops.conduction(material.k(ops.value @ T_old)) @ T_old if theta < 1.0 else 0.0
         T = T_old.copy()
@@ -333,20 +340,21 @@ class FemSkfem(LagrangeFem):
 
     # -- march ---------------------------------------------------------------------------
     def solve(self) -> Solution:
-        problem, theta = self.problem, self.params["theta"]
+        problem, p = self.problem, self.params
         T = problem.initial_values(self.doflocs)
         values = np.empty((len(problem.output_times), self.basis.N))
         F_old = self.load(0.0)
         steps = iterations = 0
         self._nnz = 0
-        for t, h, out in time_steps(problem.output_times, self.params["dt"]):
+        for t, h, theta_override, out in rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"]):
+            theta = p["theta"] if theta_override is None else theta_override
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
             _, g = problem.dirichlet(self.doflocs[:, self.dirichlet_dofs], t)
             if problem.is_linear:
-                T = self.linear_step(T, h, g, F_theta)
+                T = self.linear_step(T, h, g, F_theta, theta)
             else:
-                T, its = self.nonlinear_step(T, h, t, g, F_theta)
+                T, its = self.nonlinear_step(T, h, t, g, F_theta, theta)
                 iterations += its
             steps += 1
             F_old = F_new

@@ -37,3 +37,20 @@ def time_steps(output_times: Sequence[float], dt: float) -> Iterator[tuple[float
         for j in range(1, full + 1):
             yield start + j * dt, dt, None
         yield float(output_times[i]), last, i
+
+
+def rannacher_steps(
+    steps: Iterator[tuple[float, float, int | None]], n: int
+) -> Iterator[tuple[float, float, float | None, int | None]]:
+    """Rannacher start-up: the first ``n`` steps are each replaced by two backward Euler half steps.
+
+    Yields ``(t_new, h, theta_override | None, output_index | None)``; ``theta_override`` is 1
+    for the half steps and None for the ordinary ones. Damps the stiff modes that Crank-Nicolson
+    leaves undamped after non-smooth initial data (Rannacher, Numer. Math. 43 (1984) 309-327).
+    """
+    for k, (t, h, out) in enumerate(steps):
+        if k < n:
+            yield t - 0.5 * h, 0.5 * h, 1.0, None
+            yield t, 0.5 * h, 1.0, out
+        else:
+            yield t, h, None, out

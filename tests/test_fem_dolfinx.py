@@ -249,13 +249,14 @@ def _mixed_problem(dim: int) -> Problem:
 
 
 @pytest.mark.parametrize(
-    "dim, cell, degree, theta",
-    [(1, "interval", 2, 0.5), (2, "quadrilateral", 1, 1.0), (2, "triangle", 2, 0.5), (2, "triangle", 1, 1.0)],
+    "dim, cell, degree, theta, startup",
+    [(1, "interval", 2, 0.5, 0), (2, "quadrilateral", 1, 1.0, 0), (2, "triangle", 2, 0.5, 0), (2, "triangle", 1, 1.0, 0),
+     (2, "quadrilateral", 1, 0.5, 3)],  # Crank-Nicolson with three Rannacher start-up steps in both
 )
-def test_same_values_as_fem_skfem(dim, cell, degree, theta):
+def test_same_values_as_fem_skfem(dim, cell, degree, theta, startup):
     FemSkfem = _skfem_or_skip()
     problem = _mixed_problem(dim)
-    params = dict(degree=degree, cell=cell, theta=theta, dt=0.002)
+    params = dict(degree=degree, cell=cell, theta=theta, dt=0.002, startup_steps=startup)
     ours = run(problem, 9, **params)
     other = FemSkfem()
     other.setup(problem, 9, **params)
@@ -268,17 +269,17 @@ def test_same_values_as_fem_skfem(dim, cell, degree, theta):
     assert np.max(np.abs(ours.values[:, a] - theirs.values[:, b])) < 1e-10
 
 
-@pytest.mark.parametrize("theta", [1.0, 0.5])
-def test_same_newton_solution_as_fem_skfem(theta):
+@pytest.mark.parametrize("theta, startup", [(1.0, 0), (0.5, 0), (0.5, 2)])
+def test_same_newton_solution_as_fem_skfem(theta, startup):
     """k = 1 + T + T^2 with P1: both quadratures integrate k(T_h) grad T_h . grad v exactly, so
     the two solve the same nonlinear system, to the same Newton tolerance."""
     FemSkfem = _skfem_or_skip()
     problem = Problem(name="k=1+T+T^2", domain=Box((0.0,), (1.0,)), material=Material(lambda T: 1.0 + T + T**2),
                       boundary={"left": Dirichlet(0.0), "right": Dirichlet(1.0)}, initial=0.0,
                       output_times=(0.01, 0.05))
-    ours = run(problem, 21, theta=theta, dt=1e-3)
+    ours = run(problem, 21, theta=theta, dt=1e-3, startup_steps=startup)
     other = FemSkfem()
-    other.setup(problem, 21, theta=theta, dt=1e-3)
+    other.setup(problem, 21, theta=theta, dt=1e-3, startup_steps=startup)
     theirs = other.solve()
     a, b = np.argsort(ours.points[0]), np.argsort(theirs.points[0])
     # Newton updates below 1e-10 in both: the converged iterates agree far below that

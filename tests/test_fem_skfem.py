@@ -344,3 +344,23 @@ def test_interpolator_and_default_cell():
     assert np.abs(sol.evaluate(x, 0.05) - problem.exact(x, 0.05)).max() < 1e-3
     with pytest.raises(ValueError, match="outside the mesh"):
         sol.evaluate(np.array([[1.1], [0.5]]), 0.05)
+
+
+def test_rannacher_start_up_keeps_crank_nicolson_second_order_after_rough_data():
+    # initial -1 against T = 1 on the sides (mixed-2d-dirichlet): without start-up the stiff
+    # modes of the jump ring at amplification -1 and the time error stalls; with it, halving
+    # dt divides the error (against a 4x finer dt) by about 4
+    from comparison import get_problem
+
+    problem = get_problem("mixed-2d-dirichlet").with_(output_times=(0.02,))
+
+    def centre(dt, startup):
+        s = FemSkfem()
+        s.setup(problem, 11, theta=0.5, dt=dt, startup_steps=startup)
+        return float(s.solve().evaluate(np.array([[0.5], [0.5]]), 0.02)[0])
+
+    fine = centre(0.02 / 160, 4)
+    e = [abs(centre(0.02 / n, 4) - fine) for n in (10, 20)]
+    assert 3.0 < e[0] / e[1] < 5.0  # order 2 in dt, within its pre-asymptotic spread
+    rough = [abs(centre(0.02 / n, 0) - fine) for n in (10, 20)]
+    assert rough[1] > 3 * e[1]  # no start-up: far less accurate at the same dt
