@@ -104,8 +104,15 @@ def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str
     ``table`` has columns ``label, solver, dx, <error>``.
     """
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.2, 3.9))
+    labels = table["label"].nunique() + 2
+    wide = labels > 8  # a long legend goes beside the axes, not over the lines
+    fig, ax = plt.subplots(figsize=(8.6 if wide else 5.2, max(3.9, 0.19 * labels) if wide else 3.9))
     _loglog_per_label(ax, table, table[error] > 0, "dx", error)
+    if {"error_lo", "error_hi"} <= set(table.columns):  # the range over seeds
+        st = styles(list(zip(table["label"], table["solver"])))
+        for label, c in table[(table["error_lo"] > 0) & (table["seeds"] > 1)].groupby("label", sort=False):
+            c = c.sort_values("dx")
+            ax.fill_between(c["dx"], c["error_lo"], c["error_hi"], color=st[label]["color"], alpha=0.15, lw=0)
     if not table.empty and (table[error] > 0).any():
         good = table[table[error] > 0]
         h = np.array([good["dx"].min(), good["dx"].max()])
@@ -114,8 +121,12 @@ def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str
             ax.loglog(h, e0 * (h / h[-1]) ** slope, "k" + style, lw=0.8, label=f"slope {slope}")
     ax.set_xlabel("spacing dx")
     ax.set_ylabel(error.replace("_", " ") + " at the final time")
-    ax.set_title(f"{problem}: convergence")
-    ax.legend(fontsize=7, loc="best", frameon=False)
+    ax.set_title(f"{problem}: convergence" + (" (bands: range over the seeds)" if "seeds" in table and
+                                              (table["seeds"] > 1).any() else ""))
+    if wide:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    else:
+        ax.legend(fontsize=7, loc="best", frameon=False)
     fig.tight_layout()
     out = _save(fig, path)
     plt.close(fig)

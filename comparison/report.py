@@ -271,13 +271,33 @@ def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame) 
         name = f"{_slug(problem)}_profile_{_slug(line)}.png"
         plots.profile_figure(problem, line, g.assign(label=g["label"] + " N=" + g["resolution"].astype(str)), out / name)
         lines += [f"![{problem} along {line}]({name})", ""]
-    multi = ok.groupby("label")["resolution"].nunique()
-    conv = ok[ok["label"].isin(multi[multi > 1].index)]
+    conv = seed_medians(ok)
+    multi = conv.groupby("label")["resolution"].nunique()
+    conv = conv[conv["label"].isin(multi[multi > 1].index)]
     if not conv.empty:
         name = f"{_slug(problem)}_convergence.png"
         plots.convergence_figure(problem, conv, out / name)
         lines += [f"![{problem} convergence]({name})", ""]
     return lines
+
+
+def seed_medians(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFrame:
+    """Runs that differ only in their ``seed`` (draws of irregular particles) as one line: per
+    resolution the median of ``error`` and its range (``error_lo``, ``error_hi``) over the seeds,
+    labelled with the count. Columns ``problem, solver, params, label, resolution, dx, <error>,
+    error_lo, error_hi, seeds``."""
+    if runs.empty:
+        return runs.assign(error_lo=[], error_hi=[], seeds=[])
+    seedless = [json.dumps({k: v for k, v in (json.loads(p) if isinstance(p, str) and p else {}).items() if k != "seed"},
+                           sort_keys=True) for p in runs["params"]]
+    r = runs.assign(params=seedless, _err=runs[error].astype(float))
+    agg = (r.groupby(["problem", "solver", "params", "resolution"], sort=False)
+           .agg(dx=("dx", "first"), err=("_err", "median"), error_lo=("_err", "min"), error_hi=("_err", "max"),
+                seeds=("_err", "size")).reset_index().rename(columns={"err": error}))
+    agg["label"] = run_labels(agg)
+    many = agg.groupby("label")["seeds"].transform("max")
+    agg.loc[many > 1, "label"] = agg["label"] + ", median of " + many.astype(str) + " seeds"
+    return agg
 
 
 def _machine_section(runs: pd.DataFrame) -> list[str]:

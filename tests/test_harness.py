@@ -272,3 +272,21 @@ def test_code_version_covers_the_helper_modules_a_solver_imports(solver: str) ->
     from comparison.harness import _source_modules
 
     assert "methods.schedule" in _source_modules(get_solver(solver))
+
+
+def test_seed_medians_gather_the_draws_of_one_variant() -> None:
+    from comparison.report import seed_medians
+
+    runs = pd.DataFrame({
+        "problem": "p", "solver": "s", "resolution": [11, 11, 11, 21, 21, 21, 11],
+        "dx": [0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.1],
+        "params": ['{"seed": 0, "d": "irregular"}', '{"seed": 1, "d": "irregular"}', '{"seed": 2, "d": "irregular"}',
+                   '{"seed": 0, "d": "irregular"}', '{"seed": 1, "d": "irregular"}', '{"seed": 2, "d": "irregular"}',
+                   '{"seed": 0, "d": "regular"}'],
+        "max_error": [3e-2, 1e-2, 2e-2, 4e-3, 9e-3, 5e-3, 7e-3],
+    })
+    agg = seed_medians(runs).set_index(["label", "resolution"])
+    irr = "s (d=irregular), median of 3 seeds"
+    assert agg.loc[(irr, 11), "max_error"] == 2e-2 and agg.loc[(irr, 21), "max_error"] == 5e-3  # medians
+    assert (agg.loc[(irr, 21), "error_lo"], agg.loc[(irr, 21), "error_hi"]) == (4e-3, 9e-3)  # the range
+    assert agg.loc[("s (d=regular)", 11), "seeds"] == 1  # one draw: no count in its label
