@@ -275,6 +275,8 @@ def test_code_version_covers_the_helper_modules_a_solver_imports(solver: str) ->
 
 
 def test_seed_medians_gather_the_draws_of_one_variant() -> None:
+    import pandas as pd
+
     from comparison.report import seed_medians
 
     runs = pd.DataFrame({
