@@ -51,6 +51,14 @@ from comparison.solver import ParameterError, Solver
 from .schedule import time_steps
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def _lu(A: sp.spmatrix) -> Any:
+    """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: on the plate's MLS
+    systems (about 47 non-zeros per row, with the boundary multipliers) it fills about as much
+    as SuperLU's default COLAMD but factorises 2-3 times and solves about 10 % faster
+    (81 x 81: 0.2 s and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: 27 against 37 ms)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
 IntArray = npt.NDArray[np.intp]
 
 #: Evaluation points per batch: bounds the memory of the padded (n, K, m) arrays.
@@ -920,13 +928,13 @@ class EFGSolver(Solver):
 
     def _solve_system(self, A: sp.spmatrix, b: FloatArray, g: FloatArray) -> FloatArray:
         S, factor = self._system(A)
-        return spla.splu(S).solve(self._rhs(b, g, factor))[: self.n]
+        return _lu(S).solve(self._rhs(b, g, factor))[: self.n]
 
     # -- time marching -----------------------------------------------------------------
     def solve(self) -> Solution:
         problem, p = self.problem, self.p
         T0 = problem.initial_values(self.nodes)
-        a = spla.splu(self.Phi_nodes.tocsc()).solve(T0)  # u^h(x_I) = T0(x_I)
+        a = _lu(self.Phi_nodes).solve(T0)  # u^h(x_I) = T0(x_I)
         K0 = self._conductivity(a)
         self._kmax = float(abs(K0).max()) if K0.nnz else 1.0
         steps, iterations = 0, 0
@@ -983,7 +991,7 @@ class EFGSolver(Solver):
         if key not in self._factors:
             S, factor = self._system(self.M / dt + theta * self.K)
             explicit = (self.M / dt - (1 - theta) * self.K).tocsr()
-            self._factors[key] = (spla.splu(S), factor, explicit)
+            self._factors[key] = (_lu(S), factor, explicit)
         lu, factor, explicit = self._factors[key]
         b = explicit @ a
         if self._has_load:
