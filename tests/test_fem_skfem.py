@@ -348,8 +348,8 @@ def test_interpolator_and_default_cell():
 
 def test_rannacher_start_up_keeps_crank_nicolson_second_order_after_rough_data():
     # initial -1 against T = 1 on the sides (mixed-2d-dirichlet): without start-up the stiff
-    # modes of the jump ring at amplification -1 and the time error stalls; with it, halving
-    # dt divides the error (against a 4x finer dt) by about 4
+    # modes of the jump ring at amplification near -1 and halving dt only halves the error;
+    # with it, halving dt divides the error (against an 8x finer dt) by about 4
     from comparison import get_problem
 
     problem = get_problem("mixed-2d-dirichlet").with_(output_times=(0.02,))
