@@ -64,14 +64,16 @@ def run_labels(runs: pd.DataFrame) -> pd.Series:
 
 # -- convergence -----------------------------------------------------------------------------
 def convergence_table(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFrame:
-    """Observed orders per problem, solver and parameter set, with the expected order and a verdict."""
+    """Observed orders per problem, solver and parameter set (the median over seeds), with the
+    expected order and a verdict."""
     ok = runs[(runs["status"] == "ok") & runs[error].notna()].copy()
     rows = []
     if ok.empty:
         return pd.DataFrame(columns=["problem", "solver", "label", "params", "resolutions", "expected",
                                      "alpha", "C", "pairwise", "verdict"])
-    ok["label"] = run_labels(ok)
     ok["output_times"] = ok["output_times"].fillna("") if "output_times" in ok else ""
+    # draws of irregular particles: one fit to the median over the seeds at each resolution
+    ok = seed_medians(ok, error, by=("output_times",))
     # one fit per problem variant: the same parameters at other output times are another study
     for (problem, solver, params, _), g in ok.groupby(["problem", "solver", "params", "output_times"], sort=False):
         if g["resolution"].nunique() < 2:
@@ -281,19 +283,23 @@ def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame) 
     return lines
 
 
-def seed_medians(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFrame:
+def seed_medians(runs: pd.DataFrame, error: str = "max_error", by: Sequence[str] = ()) -> pd.DataFrame:
     """Runs that differ only in their ``seed`` (draws of irregular particles) as one line: per
-    resolution the median of ``error`` and its range (``error_lo``, ``error_hi``) over the seeds,
-    labelled with the count. Columns ``problem, solver, params, label, resolution, dx, <error>,
-    error_lo, error_hi, seeds``."""
+    resolution (and per value of the columns ``by``) the median of ``error`` and its range
+    (``error_lo``, ``error_hi``) over the seeds, labelled with the count. Columns ``problem,
+    solver, params`` (without the seed), ``*by, resolution, dx, expected_order, <error>,
+    error_lo, error_hi, seeds, label``."""
     if runs.empty:
         return runs.assign(error_lo=[], error_hi=[], seeds=[])
     seedless = [json.dumps({k: v for k, v in (json.loads(p) if isinstance(p, str) and p else {}).items() if k != "seed"},
                            sort_keys=True) for p in runs["params"]]
     r = runs.assign(params=seedless, _err=runs[error].astype(float))
-    agg = (r.groupby(["problem", "solver", "params", "resolution"], sort=False)
-           .agg(dx=("dx", "first"), err=("_err", "median"), error_lo=("_err", "min"), error_hi=("_err", "max"),
-                seeds=("_err", "size")).reset_index().rename(columns={"err": error}))
+    if "expected_order" not in r:
+        r["expected_order"] = np.nan
+    agg = (r.groupby(["problem", "solver", "params", *by, "resolution"], sort=False, dropna=False)
+           .agg(dx=("dx", "first"), expected_order=("expected_order", "first"), err=("_err", "median"),
+                error_lo=("_err", "min"), error_hi=("_err", "max"), seeds=("_err", "size"))
+           .reset_index().rename(columns={"err": error}))
     agg["label"] = run_labels(agg)
     many = agg.groupby("label")["seeds"].transform("max")
     agg.loc[many > 1, "label"] = agg["label"] + ", median of " + many.astype(str) + " seeds"

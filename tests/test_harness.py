@@ -292,3 +292,18 @@ def test_seed_medians_gather_the_draws_of_one_variant() -> None:
     assert agg.loc[(irr, 11), "max_error"] == 2e-2 and agg.loc[(irr, 21), "max_error"] == 5e-3  # medians
     assert (agg.loc[(irr, 21), "error_lo"], agg.loc[(irr, 21), "error_hi"]) == (4e-3, 9e-3)  # the range
     assert agg.loc[("s (d=regular)", 11), "seeds"] == 1  # one draw: no count in its label
+
+
+def test_convergence_table_fits_the_median_over_seeds() -> None:
+    import pandas as pd
+
+    from comparison.report import convergence_table
+
+    # three draws per resolution; medians 4e-2, 1e-2, 2.5e-3: order 2 exactly, one row
+    errs = {11: [4e-2, 9e-2, 3e-2], 21: [1e-2, 2e-2, 5e-3], 41: [2.5e-3, 1e-3, 4e-3]}
+    rows = [{"problem": "p", "solver": "s", "resolution": n, "dx": 1.0 / (n - 1), "status": "ok",
+             "params": f'{{"seed": {k}, "time_integrator": "euler"}}', "max_error": e, "expected_order": 2.0,
+             "output_times": "[0.1]"} for n, es in errs.items() for k, e in enumerate(es)]
+    conv = convergence_table(pd.DataFrame(rows))
+    assert len(conv) == 1 and conv["label"].iloc[0] == "s, median of 3 seeds"
+    assert abs(conv["alpha"].iloc[0] - 2.0) < 1e-12 and conv["verdict"].iloc[0] == "meets"
