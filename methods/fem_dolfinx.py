@@ -89,8 +89,6 @@ class ConvergenceError(RuntimeError):
 
 
 # -- pure helpers ----------------------------------------------------------------------------
-
-
 def q2_grid_weights(x: FloatArray, lower: float, h: float, n_cells: int) -> tuple[npt.NDArray[np.intp], FloatArray]:
     """Piecewise-quadratic Lagrange interpolation on a uniform grid, one axis.
 
@@ -654,9 +652,8 @@ class FemDolfinx(LagrangeFem):
         elif not linear and self.has_load:
             self._set_loads(0.0, self.f_old, self.q_old)
         steps = iterations = 0
-        march = rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"])
-        for t, h, theta_override, out in march:
-            theta = p["theta"] if theta_override is None else theta_override
+        march = rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"])
+        for t, h, theta, out in march:
             if linear:
                 if self.load_vecs is not None:
                     new, old = self.load_vecs
@@ -1066,7 +1063,7 @@ def dolfinx_reference(
         common.update(theta=math.nan, stepping="graded", bdf_order=int(order), ratio=float(ratio), first_step=h0,
                       steps=int(ends.size))
     else:
-        steps = sum(1 for _ in rannacher_steps(time_steps(tuple(problem.output_times), fine_dt), int(startup_steps)))
+        steps = sum(1 for _ in rannacher_steps(time_steps(tuple(problem.output_times), fine_dt), int(startup_steps), theta))
         common.update(theta=float(theta), steps=steps)
     ref = None
     if cache and path.exists():

@@ -286,18 +286,16 @@ class FemSkfem(LagrangeFem):
             self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz)
         return self._steppers[key]
 
-    def linear_step(self, T: FloatArray, h: float, g: FloatArray, F_theta: FloatArray,
-                    theta: float | None = None) -> FloatArray:
-        """One theta step of the linear system (``theta``: the parameter's unless given),
-        Dirichlet values ``g`` at the new time."""
-        s = self.stepper(h, self.params["theta"] if theta is None else theta)
+    def linear_step(self, T: FloatArray, h: float, theta: float, g: FloatArray, F_theta: FloatArray) -> FloatArray:
+        """One theta step of the linear system, Dirichlet values ``g`` at the new time."""
+        s = self.stepper(h, theta)
         out = np.empty_like(T)
         out[self.dirichlet_dofs] = g
         out[self.free_dofs] = s.solve(s.explicit @ T + F_theta[self.free_dofs] - s.coupling @ g)
         return out
 
     def nonlinear_step(
-        self, T_old: FloatArray, h: float, t: float, g: FloatArray, F_theta: FloatArray, theta: float | None = None
+        self, T_old: FloatArray, h: float, theta: float, t: float, g: FloatArray, F_theta: FloatArray
     ) -> tuple[FloatArray, int]:
         """One theta step with k(T): Newton (Jacobian M/h + theta (K(T) + C(T))) or Picard
         (M/h + theta K(T)) iterations on the residual
@@ -307,7 +305,6 @@ class FemSkfem(LagrangeFem):
         Returns the new state and the number of iterations.
         """
         material, ops = self.problem.material, self.ops
-        theta = self.params["theta"] if theta is None else theta
         I, D = self.free_dofs, self.dirichlet_dofs
         tol, newton = self.params["nonlinear_tol"], self.params["nonlinear_solver"] == "newton"
         N_old = ops.conduction(material.k(ops.value @ T_old)) @ T_old if theta < 1.0 else 0.0
@@ -346,15 +343,14 @@ class FemSkfem(LagrangeFem):
         F_old = self.load(0.0)
         steps = iterations = 0
         self._nnz = 0
-        for t, h, theta_override, out in rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"]):
-            theta = p["theta"] if theta_override is None else theta_override
+        for t, h, theta, out in rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"]):
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
             _, g = problem.dirichlet(self.doflocs[:, self.dirichlet_dofs], t)
             if problem.is_linear:
-                T = self.linear_step(T, h, g, F_theta, theta)
+                T = self.linear_step(T, h, theta, g, F_theta)
             else:
-                T, its = self.nonlinear_step(T, h, t, g, F_theta, theta)
+                T, its = self.nonlinear_step(T, h, theta, t, g, F_theta)
                 iterations += its
             steps += 1
             F_old = F_new

@@ -40,17 +40,18 @@ def time_steps(output_times: Sequence[float], dt: float) -> Iterator[tuple[float
 
 
 def rannacher_steps(
-    steps: Iterator[tuple[float, float, int | None]], n: int
-) -> Iterator[tuple[float, float, float | None, int | None]]:
-    """Rannacher start-up: the first ``n`` steps are each replaced by two backward Euler half steps.
+    steps: Iterator[tuple[float, float, int | None]], n: int, theta: float
+) -> Iterator[tuple[float, float, float, int | None]]:
+    """The theta scheme's march with Rannacher start-up: the first ``n`` of ``steps`` are each
+    replaced by two backward Euler half steps.
 
-    Yields ``(t_new, h, theta_override | None, output_index | None)``; ``theta_override`` is 1
-    for the half steps and None for the ordinary ones. Damps the stiff modes that Crank-Nicolson
-    leaves undamped after non-smooth initial data (Rannacher, Numer. Math. 43 (1984) 309-327).
+    Yields ``(t_new, h, theta_of_the_step, output_index | None)``: 1 for the half steps,
+    ``theta`` for the others. Damps the stiff modes that Crank-Nicolson leaves undamped after
+    non-smooth initial data (Rannacher, Numer. Math. 43 (1984) 309-327).
     """
     for k, (t, h, out) in enumerate(steps):
         if k < n:
             yield t - 0.5 * h, 0.5 * h, 1.0, None
             yield t, 0.5 * h, 1.0, out
         else:
-            yield t, h, None, out
+            yield t, h, theta, out
