@@ -189,6 +189,21 @@ def stable_step(method: str, lam: complex) -> float:
 
 
 # -- stepping -----------------------------------------------------------------------------
+def _march(step: Callable[[float, FloatArray, float], FloatArray], u: FloatArray, times: FloatArray,
+           dt: float, values: FloatArray) -> tuple[FloatArray, int]:
+    """``u <- step(t, u, h)`` through the output ``times`` by :func:`~methods.schedule.intervals`
+    (steps of ``dt``, the last one landing on each output time), the state at each output time
+    into ``values``; returns the final state and the number of steps."""
+    steps = 0
+    for k, (t, full, last) in enumerate(intervals(times, dt)):
+        for s in range(full):
+            u = step(t + s * dt, u, dt)
+        u = step(t + full * dt, u, last)
+        steps += full + 1
+        values[k] = u
+    return u, steps
+
+
 
 
 class FusedStep:
@@ -364,24 +379,16 @@ def integrate(
             b = dt * c
             buf = np.empty_like(u)
             for k, (_, full, last) in enumerate(intervals(times, dt)):
-                for _ in range(full):
+                for _ in range(full + (last == dt)):  # a last step of dt is a fused one too
                     fused(u, b, buf)
                     u, buf = buf, u
-                if last == dt:
-                    fused(u, b, buf)
-                    u, buf = buf, u
-                else:
+                if last != dt:
                     u = u + last * (L @ u + c)
                 steps += full + 1
                 values[k] = u
         else:
             f = system.rhs
-            for k, (t, full, last) in enumerate(intervals(times, dt)):
-                for s in range(full):
-                    u = u + dt * f(t + s * dt, u)
-                u = u + last * f(t + full * dt, u)
-                steps += full + 1
-                values[k] = u
+            u, steps = _march(lambda t, u, h: u + h * f(t, u), u, times, dt, values)
     elif method == "rk4":
         f = system.rhs
 
@@ -392,12 +399,7 @@ def integrate(
             k4 = f(t + h, u + h * k3)
             return u + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-        for k, (t, full, last) in enumerate(intervals(times, dt)):
-            for s in range(full):
-                u = rk4(t + s * dt, u, dt)
-            u = rk4(t + full * dt, u, last)
-            steps += full + 1
-            values[k] = u
+        u, steps = _march(rk4, u, times, dt, values)
     elif method == "theta":
         L = sparse.csc_matrix(system.L)
         eye = sparse.identity(system.n, format="csc")
@@ -410,12 +412,7 @@ def integrate(
             rhs = u + h * (1 - theta) * (L @ u) + h * ((1 - theta) * system.c(t) + theta * system.c(t + h))
             return lus[key].solve(rhs)
 
-        for k, (t, full, last) in enumerate(intervals(times, dt)):
-            for s in range(full):
-                u = step(t + s * dt, u, dt)
-            u = step(t + full * dt, u, last)
-            steps += full + 1
-            values[k] = u
+        u, steps = _march(step, u, times, dt, values)
         report.counters["lu_factorisations"] = len(lus)
     else:  # exponential
         L = sparse.csr_matrix(system.L)
@@ -427,18 +424,12 @@ def integrate(
             y = spla.expm_multiply(h * aug, np.concatenate([u, [1.0]]))
             return y[:n]
 
-        t = 0.0
-        for k, T in enumerate(times):
-            if system.affine_constant:
-                u = expstep(t, u, T - t)
-                steps += 1
-            else:
-                for (t0, full, last) in intervals([T], dt, t0=t):
-                    for s in range(full):
-                        u = expstep(t0 + s * dt, u, dt)
-                    u = expstep(t0 + full * dt, u, last)
-                    steps += full + 1
-            t = T
-            values[k] = u
+        if system.affine_constant:  # exact in time: one step per output interval
+            starts = np.concatenate([[0.0], times[:-1]])
+            for k, (t, T) in enumerate(zip(starts, times)):
+                u = values[k] = expstep(t, u, T - t)
+            steps = len(times)
+        else:
+            u, steps = _march(expstep, u, times, dt, values)
     report.steps = steps
     return values, report
