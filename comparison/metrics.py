@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -74,6 +76,12 @@ VERDICTS = ("`meets`: alpha >= expected - 0.3; `below`: lower; `floor` (an impli
             "fixed dt): the error changes by less than a factor 2 over N, or stays below 1e-6, so the time "
             "discretisation (or the reference's accuracy) is measured, not the spatial order; "
             "`meets, then floor`: a pairwise order reaches the expected one before the error levels off")
+
+
+def implicit(params: Mapping[str, Any]) -> bool:
+    """Whether a run's parameters step with the theta scheme (FEM and EFG always do; the particle
+    methods when ``time_integrator = "theta"``): its error may be a fixed-dt floor."""
+    return params.get("time_integrator", "theta") == "theta"
 
 
 def convergence_verdict(fit: OrderFit, expected: float | None, errors: npt.ArrayLike, implicit: bool,

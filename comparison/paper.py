@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from . import metrics, plots
-from .report import fmt, md_table
+from .report import fmt, md_table, parse_params
 
 # -- what the paper and the method spec say -------------------------------------------------
 #: Paper method name -> our solvers standing for it (first: the one the summary checks).
@@ -120,7 +120,7 @@ class Data:
     def __init__(self, study: Any) -> None:
         runs = study.runs.copy()
         runs = runs.drop_duplicates("run_id").reset_index(drop=True)
-        runs["p"] = [json.loads(p) if isinstance(p, str) and p else {} for p in runs["params"]]
+        runs["p"] = [parse_params(p) for p in runs["params"]]
         values = study.values.copy()
         times = values[values["kind"] == "probe"].groupby("run_id")["t"].apply(lambda s: tuple(sorted(set(s))))
         runs["times"] = runs["run_id"].map(times)
@@ -1078,7 +1078,7 @@ def _verdict(fit: metrics.OrderFit | None, expected: float | None, params: Mappi
     """:func:`metrics.convergence_verdict`, implicit unless the solver steps explicitly."""
     if fit is None:
         return "n/a"
-    return metrics.convergence_verdict(fit, expected, errors, params.get("time_integrator", "theta") == "theta")
+    return metrics.convergence_verdict(fit, expected, errors, metrics.implicit(params))
 
 
 def _convergence_section(d: Data, conv: pd.DataFrame, out: Path, problems: Sequence[str],

@@ -53,7 +53,7 @@ def run_labels(runs: pd.DataFrame) -> pd.Series:
     """A label per run: the solver and the parameters that vary within its problem."""
     labels = pd.Series(index=runs.index, dtype=object)
     for (_, solver), g in runs.groupby(["problem", "solver"], sort=False):
-        parsed = [json.loads(p) if isinstance(p, str) and p else {} for p in g["params"]]
+        parsed = [parse_params(p) for p in g["params"]]
         keys = sorted({k for d in parsed for k in d})
         varying = [k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in parsed}) > 1]
         for idx, d in zip(g.index, parsed):
@@ -87,14 +87,14 @@ def convergence_table(runs: pd.DataFrame, error: str = "max_error") -> pd.DataFr
             "resolutions": ", ".join(str(int(n)) for n in g["resolution"]), "expected": exp,
             "alpha": fit.alpha, "C": fit.C, "pairwise": ", ".join(f"{a:.2f}" for a in fit.pairwise),
             "verdict": metrics.convergence_verdict(fit, exp, g[error].astype(float),
-                                                   _stepper(params) == "theta"),
+                                                   metrics.implicit(parse_params(params))),
         })
     return pd.DataFrame(rows)
 
 
-def _stepper(params: str) -> str:
-    """The time integrator named in a run's parameters (FEM and EFG: the theta scheme)."""
-    return (json.loads(params) if params else {}).get("time_integrator", "theta")
+def parse_params(params: Any) -> dict[str, Any]:
+    """A run's ``params`` column (JSON) as a dict; ``{}`` for a missing value."""
+    return json.loads(params) if isinstance(params, str) and params else {}
 
 
 # -- the published values --------------------------------------------------------------------
@@ -291,8 +291,8 @@ def seed_medians(runs: pd.DataFrame, error: str = "max_error", by: Sequence[str]
     error_lo, error_hi, seeds, label``."""
     if runs.empty:
         return runs.assign(error_lo=[], error_hi=[], seeds=[])
-    seedless = [json.dumps({k: v for k, v in (json.loads(p) if isinstance(p, str) and p else {}).items() if k != "seed"},
-                           sort_keys=True) for p in runs["params"]]
+    seedless = [json.dumps({k: v for k, v in parse_params(p).items() if k != "seed"}, sort_keys=True)
+                for p in runs["params"]]
     r = runs.assign(params=seedless, _err=runs[error].astype(float))
     if "expected_order" not in r:
         r["expected_order"] = np.nan
