@@ -51,14 +51,6 @@ from comparison.solver import ParameterError, Solver
 from .schedule import time_steps
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def _lu(A: sp.spmatrix) -> Any:
-    """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: on the plate's MLS
-    systems (about 47 non-zeros per row, with the boundary multipliers) it fills about as much
-    as SuperLU's default COLAMD but factorises 2-3 times and solves about 10 % faster
-    (81 x 81: 0.2 s and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: 27 against 37 ms)."""
-    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
 IntArray = npt.NDArray[np.intp]
 
 #: Evaluation points per batch: bounds the memory of the padded (n, K, m) arrays.
@@ -69,6 +61,14 @@ GAUSSIAN_ALPHA = 0.4
 WEIGHTS = ("cubic", "quartic", "gaussian")
 SUPPORTS = ("rectangular", "circular")
 BASES = ("linear", "quadratic")
+
+
+def _lu(A: sp.spmatrix) -> Any:
+    """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: on the plate's MLS
+    systems (about 47 non-zeros per row, with the boundary multipliers) it fills about as much
+    as SuperLU's default COLAMD but factorises 2-3 times and solves about 10 % faster
+    (81 x 81: 0.2 s and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: 27 against 37 ms)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
 
 
 # --------------------------------------------------------------------------------------
