@@ -1,3 +1,2 @@
-"""Built-in problems. Each module in :data:`MODULES` registers its problems when imported."""
-
-MODULES: tuple[str, ...] = ("slab", "mixed2d", "plate", "nonlinear", "cube")
+"""Built-in problems (one module each, declared under the entry-point group
+``heatbench.problems``) and, in :mod:`cases.studies`, the studies as data beside their reports."""

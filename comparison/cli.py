@@ -161,7 +161,7 @@ def _times(raw: str | None) -> tuple[float, ...] | None:
 
 # -- commands ---------------------------------------------------------------------------------
 def cmd_list(args: argparse.Namespace) -> int:
-    from .registry import broken_modules, get_problem, list_problems, list_solvers, solver_status
+    from .registry import broken_modules, get_problem, list_problems, list_reports, list_solvers, solver_status
 
     print("Problems:")
     for name in list_problems():
@@ -176,9 +176,11 @@ def cmd_list(args: argparse.Namespace) -> int:
         st = solver_status(name)
         state = "available" if st.available else f"unavailable: {st.reason}"
         print(f"  {name:<22} {state}" + (f"  ({st.description})" if st.description and st.available else ""))
-    broken = {k: v for k, v in broken_modules().items() if "." in k}
-    for mod, why in broken.items():
-        print(f"  (module {mod} not loaded: {why})")
+    print("Report writers:")
+    for name in list_reports():
+        print(f"  {name}")
+    for name, why in broken_modules().items():
+        print(f"  ({name} not loaded: {why})")
     return 0
 
 

@@ -1,10 +1,13 @@
-"""Registry of solvers, problems and reference solutions.
+"""Registry of solvers, problems, reference solutions and report writers.
 
-Built-in methods and cases register themselves when their modules are imported; other
-installed distributions add theirs through the entry-point groups ``heatbench.solvers``
-(a :class:`~comparison.solver.Solver` subclass) and ``heatbench.problems`` (a
-:class:`~comparison.problem.Problem` or a factory returning one). Everything is loaded
-lazily, on the first look-up, and a module that fails to import is reported, not raised.
+The framework names no method, case or study: every distribution, heatbench's own
+included, declares what it brings under the entry-point groups ``heatbench.solvers`` (a
+:class:`~comparison.solver.Solver` subclass), ``heatbench.problems`` (a
+:class:`~comparison.problem.Problem` or a factory returning one) and ``heatbench.reports``
+(a report writer), and a module that is imported registers with the decorators
+:func:`register_solver`, :func:`register_problem`, :func:`register_reference` and
+:func:`register_report`. Everything is loaded lazily, on the first look-up, and an entry
+point that fails to load is reported, not raised.
 """
 
 from __future__ import annotations
@@ -21,14 +24,20 @@ from .solver import Solver
 
 SOLVER_GROUP = "heatbench.solvers"
 PROBLEM_GROUP = "heatbench.problems"
+REPORT_GROUP = "heatbench.reports"
 
-#: Packages whose ``MODULES`` list the built-in solvers and problems (imported on first look-up).
-BUILTIN_MODULES: tuple[str, ...] = ("cases", "methods")
+#: A report writer: ``writer(out, study, spec) -> path of the report it wrote (or None)``;
+#: ``study`` is a :class:`~comparison.harness.Study`, ``spec`` the
+#: :class:`~comparison.studyfile.StudySpec` that named the writer.
+ReportWriter = Callable[..., Any]
 
 _solvers: dict[str, type[Solver]] = {}
 _problems: dict[str, Callable[..., Problem]] = {}
 _references: dict[str, Callable[..., FieldFunction]] = {}
-_broken: dict[str, str] = {}  # solver or module name -> why it could not be loaded
+_reports: dict[str, ReportWriter] = {}
+_broken: dict[str, str] = {}  # solver entry point -> why it could not be loaded
+_broken_problems: dict[str, str] = {}
+_broken_reports: dict[str, str] = {}
 _loaded = False
 
 S = TypeVar("S", bound=type[Solver])
@@ -90,40 +99,78 @@ def register_reference(name: str) -> Callable[[Callable[..., FieldFunction]], Ca
     return decorator
 
 
+def register_report(name: str) -> Callable[[ReportWriter], ReportWriter]:
+    """Register ``writer(out, study, spec)`` as the report writer called ``name``.
+
+    A study file names its writer by this name (``report = "name"``); the writer runs after
+    the generic report and returns the path of the report it wrote.
+    """
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"register_report takes a non-empty name, got {name!r}")
+
+    def decorator(writer: ReportWriter) -> ReportWriter:
+        if not callable(writer):
+            raise TypeError(f"report writer {name!r} is not callable: {writer!r}")
+        old = _reports.get(name)
+        if old is not None and old is not writer and _qualname(old) != _qualname(writer):
+            raise ValueError(f"report name {name!r} is taken by {_qualname(old)}")
+        _reports[name] = writer
+        return writer
+    return decorator
+
+
+def _qualname(obj: Any) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+
+
 def _load() -> None:
     global _loaded
     if _loaded:
         return
     _loaded = True
-    for package in BUILTIN_MODULES:
-        try:
-            modules = [f"{package}.{m}" for m in importlib.import_module(package).MODULES]
-        except Exception as exc:
-            _broken[package] = f"{type(exc).__name__}: {exc}"
+    for ep in importlib.metadata.entry_points(group=SOLVER_GROUP):
+        obj = _entry_point(ep, _broken)
+        if obj is None or (ep.name in _solvers and _solvers[ep.name] is obj):
             continue
-        for module in modules:
-            try:
-                importlib.import_module(module)
-            except Exception as exc:  # a broken built-in must not hide the others
-                _broken[module] = f"{type(exc).__name__}: {exc}"
-    for group, target in ((SOLVER_GROUP, "solver"), (PROBLEM_GROUP, "problem")):
-        for ep in importlib.metadata.entry_points(group=group):
-            try:
-                obj = ep.load()
-            except Exception as exc:
-                _broken[ep.name] = f"cannot load entry point {ep.value!r}: {type(exc).__name__}: {exc}"
-                continue
-            try:
-                if target == "solver":
-                    if ep.name in _solvers and _solvers[ep.name] is obj:
-                        continue
-                    register_solver(obj)
-                elif isinstance(obj, Problem):
-                    _problems.setdefault(ep.name, lambda obj=obj: obj)
-                elif callable(obj):
-                    _problems.setdefault(ep.name, obj)
-            except (TypeError, ValueError) as exc:
-                _broken[ep.name] = str(exc)
+        try:
+            register_solver(obj)
+        except (TypeError, ValueError) as exc:
+            _broken[ep.name] = str(exc)
+    for ep in importlib.metadata.entry_points(group=PROBLEM_GROUP):
+        obj = _entry_point(ep, _broken_problems)
+        if isinstance(obj, Problem):
+            _problems.setdefault(ep.name, lambda obj=obj: obj)
+        elif callable(obj):
+            _problems.setdefault(ep.name, obj)
+        elif obj is not None:
+            _broken_problems[ep.name] = f"entry point {ep.value!r} is neither a Problem nor a factory"
+
+
+def _load_reports() -> None:
+    """Report writers load apart from solvers: a study's report may pull in plotting code."""
+    _load()
+    if _broken_reports.get("") == "loaded":
+        return
+    _broken_reports[""] = "loaded"
+    for ep in importlib.metadata.entry_points(group=REPORT_GROUP):
+        obj = _entry_point(ep, _broken_reports)
+        if obj is None:
+            continue
+        if not callable(obj):
+            _broken_reports[ep.name] = f"entry point {ep.value!r} is not callable"
+            continue
+        try:
+            register_report(ep.name)(obj)
+        except (TypeError, ValueError) as exc:
+            _broken_reports[ep.name] = str(exc)
+
+
+def _entry_point(ep: importlib.metadata.EntryPoint, broken: dict[str, str]) -> Any:
+    try:
+        return ep.load()
+    except Exception as exc:  # a broken distribution must not hide the others
+        broken[ep.name] = f"cannot load entry point {ep.value!r}: {type(exc).__name__}: {exc}"
+        return None
 
 
 def _unknown(kind: str, name: str, known: list[str]) -> UnknownNameError:
@@ -135,7 +182,7 @@ def _unknown(kind: str, name: str, known: list[str]) -> UnknownNameError:
 def list_solvers() -> list[str]:
     """Names of all registered solvers (available or not), sorted."""
     _load()
-    return sorted(set(_solvers) | {n for n in _broken if "." not in n and n not in BUILTIN_MODULES})
+    return sorted(set(_solvers) | set(_broken))
 
 
 def list_problems() -> list[str]:
@@ -158,6 +205,8 @@ def get_problem(name: str, **options: Any) -> Problem:
     """Build the problem registered as ``name`` (factory ``options`` passed on)."""
     _load()
     if name not in _problems:
+        if name in _broken_problems:
+            raise UnknownNameError(f"problem {name!r} could not be loaded: {_broken_problems[name]}")
         raise _unknown("problem", name, list(_problems))
     problem = _problems[name](**options)
     if not isinstance(problem, Problem):
@@ -173,6 +222,30 @@ def get_reference(name: str) -> Callable[..., FieldFunction]:
     return _references[name]
 
 
+def list_reports() -> list[str]:
+    """Names of all registered report writers, sorted."""
+    _load_reports()
+    return sorted(_reports)
+
+
+def get_report(name: str) -> ReportWriter:
+    """The report writer registered as ``name``.
+
+    Raises
+    ------
+    UnknownNameError
+        For a name no installed distribution registers (the message lists the known ones).
+    """
+    _load_reports()
+    if not isinstance(name, str):
+        raise UnknownNameError(f"a report writer is named by a string, got {name!r}")
+    if name in _reports:
+        return _reports[name]
+    if name in _broken_reports:
+        raise UnknownNameError(f"report writer {name!r} could not be loaded: {_broken_reports[name]}")
+    raise _unknown("report writer", name, list(_reports))
+
+
 def solver_status(name: str) -> SolverStatus:
     """Availability of a solver: importable back end, or the reason it is not."""
     _load()
@@ -185,6 +258,7 @@ def solver_status(name: str) -> SolverStatus:
 
 
 def broken_modules() -> dict[str, str]:
-    """Built-in modules or entry points that failed to load, with the reason."""
-    _load()
-    return dict(_broken)
+    """Problem and report entry points that failed to load, with the reason (broken solvers
+    are listed by :func:`list_solvers` and explained by :func:`solver_status`)."""
+    _load_reports()
+    return {**_broken_problems, **{k: v for k, v in _broken_reports.items() if k}}

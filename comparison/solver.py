@@ -52,10 +52,22 @@ class Solver(ABC):
     description: ClassVar[str] = ""
     dirichlet: ClassVar[str] = "strong"
 
-    def __init__(self) -> None:
+    def __init__(self, **params: Any) -> None:
         self.jit_seconds = 0.0
-        #: The resolved parameters of the coming run (set by the harness before `supports`).
-        self.params: dict[str, Any] = dict(self.parameters)
+        #: The resolved parameters, bound once here: ``supports``, ``expected_order``, ``setup``
+        #: and ``solve`` all read them from this attribute.
+        self.params: dict[str, Any] = self.resolve(params)
+
+    def bind(self, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The bound parameters, updated by ``params`` if given (checked by :meth:`resolve`).
+
+        ``setup(problem, resolution, **params)`` starts with ``p = self.bind(params)``: the
+        harness binds the parameters at construction and passes none to ``setup``; a direct
+        caller may still pass them there.
+        """
+        if params:
+            self.params = self.resolve({**self.params, **dict(params)})
+        return self.params
 
     # -- availability and parameters -------------------------------------------------
     @classmethod
@@ -92,6 +104,10 @@ class Solver(ABC):
                 )
         return out
 
+    def given(self, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The bound parameters, or a variant of them with ``params`` applied (not bound)."""
+        return self.params if params is None else self.resolve({**self.params, **dict(params)})
+
     # -- the method ------------------------------------------------------------------
     @abstractmethod
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
@@ -115,8 +131,9 @@ class Solver(ABC):
         finally:
             self.jit_seconds += time.perf_counter() - start
 
-    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
-        """The spatial convergence order this method should reach (None: no claim)."""
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
+        """The spatial convergence order this method should reach with the bound parameters
+        (or ``params``, if given) on ``problem`` (None: no claim)."""
         return None
 
     def __repr__(self) -> str:

@@ -1,4 +1,3 @@
-"""Built-in methods. Each module in :data:`MODULES` registers its solvers when imported,
-and imports its back end (skfem, dolfinx) only inside the solver that needs it."""
-
-MODULES: tuple[str, ...] = ("fem_skfem", "fem_dolfinx", "efg", "particles.solvers")
+"""Built-in methods: one module or small package per method family. Each solver is declared
+under the entry-point group ``heatbench.solvers`` in ``pyproject.toml``, registers itself when
+its module is imported, and imports its back end (skfem, dolfinx) only inside the solver."""

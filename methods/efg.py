@@ -34,7 +34,7 @@ Choices beyond method-spec 3.5 (each a parameter):
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -550,9 +550,9 @@ class EFGSolver(Solver):
         "distribution": ("regular", "irregular"),
     }
 
-    def expected_order(self, problem: Problem, params: dict[str, Any]) -> float | None:
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         """L2 order ``p + 1``: 2 for the linear basis, 3 for the quadratic one."""
-        return 3.0 if self.resolve(params)["basis"] == "quadratic" else 2.0
+        return 3.0 if self.given(params)["basis"] == "quadratic" else 2.0
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
         if problem.dim == 3:
@@ -561,7 +561,7 @@ class EFGSolver(Solver):
 
     # -- set-up ----------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
-        p = self.resolve(params)
+        p = self.bind(params)
         self._check(p, problem, resolution)
         self.p, self.problem = p, problem
         dom = problem.domain

@@ -58,14 +58,13 @@ class LagrangeFem(Solver):
             return False, f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {', '.join(CELLS[problem.dim])})"
         return True, None
 
-    def expected_order(self, problem: Problem, params: Mapping[str, Any]) -> float | None:
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         """degree + 1 in L2 and at the nodes."""
-        return float(self.resolve(params)["degree"] + 1)
+        return float(self.given(params)["degree"] + 1)
 
     def begin_setup(self, problem: Problem, resolution: int, params: Mapping[str, Any]) -> dict[str, Any]:
         """Resolve and keep the parameters, refuse what :meth:`supports` refuses; returns the parameters."""
-        p = self.resolve(params)
-        self.params = p
+        p = self.bind(params)
         ok, reason = self.supports(problem)
         if not ok:
             raise ParameterError(f"{self.name}: {reason}")

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-import cases.cube  # noqa: F401  (registers cube-3d until it is listed in cases.MODULES)
+import cases.cube  # noqa: F401
 from cases import exact
 from cases import nonlinear as nl
 from comparison import Dirichlet, Neumann, get_problem, get_reference, list_problems

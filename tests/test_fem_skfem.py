@@ -284,7 +284,7 @@ def test_supports_and_parameters():
     one_d = sine_problem(1, 0.1)
     solver = FemSkfem()
     assert solver.supports(one_d) == (True, None)
-    solver.params = solver.resolve({"cell": "triangle"})
+    solver.bind({"cell": "triangle"})
     ok, reason = solver.supports(one_d)
     assert not ok and "triangle" in reason and "1D" in reason
     with pytest.raises(ParameterError, match="triangle"):

@@ -29,7 +29,7 @@ steps between two output times in one call (compiled in ``setup``, counted as ``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -119,12 +119,12 @@ class ParticleSolver(Solver):
             return False, f"{problem.dim}D domains are not supported"
         return True, None
 
-    def expected_order(self, problem: Problem, params: dict[str, Any]) -> float | None:
-        p = self.resolve({k: v for k, v in dict(params).items() if k in self.parameters})
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
+        p = self.given(params)
         return 2.0 if p["distribution"] == "regular" or p["gamma"] == 0 else 1.0
 
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
-        p = self.resolve(params)
+        p = self.bind(params)
         if not p["h_factor"] > 0:
             raise ParameterError(f"{self.name}: h_factor={p['h_factor']!r} must be positive")
         if not 0.0 <= p["gamma"] < 1.0:
@@ -344,7 +344,7 @@ class SPH(SplitSolver):
     name = "sph"
     description = "conventional SPH: the FO-SSPH split with the uncorrected kernel gradient"
 
-    def expected_order(self, problem: Problem, params: dict[str, Any]) -> float | None:
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         return None  # the uncorrected gradient is inconsistent at the boundary
 
     def gradient(self) -> list[sparse.csr_matrix]:
@@ -388,7 +388,7 @@ class CSPM(LaplacianFormSolver):
     name = "cspm"
     description = "corrective smoothed particle method (Chen et al. 1999), diagonal second derivatives"
 
-    def expected_order(self, problem: Problem, params: dict[str, Any]) -> float | None:
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         if problem.dim > 1:
             return None  # dropping the off-diagonal moments is not consistent in multi-D
         return super().expected_order(problem, params)
@@ -417,7 +417,7 @@ class SPHBrookshaw(ParticleSolver):
     description = "SPH with the Brookshaw / Cleary-Monaghan Laplacian, harmonic-mean conductivity"
     parameters: ClassVar[dict[str, Any]] = {**COMMON_PARAMETERS, "eta": 0.1}
 
-    def expected_order(self, problem: Problem, params: dict[str, Any]) -> float | None:
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         return None  # a kernel sum at fixed h/dx: its discrete second moment is not exactly 1
 
     def discretise(self) -> None:

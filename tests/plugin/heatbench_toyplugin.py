@@ -27,7 +27,7 @@ class ToyFD(Solver):
         return True, None
 
     def setup(self, problem, resolution, **params):
-        p = self.resolve(params)
+        p = self.bind(params)  # the parameters bound at construction, updated by any given here
         self.problem = problem
         self.x = np.linspace(problem.domain.lower[0], problem.domain.upper[0], resolution)
         self.dx = self.x[1] - self.x[0]
@@ -51,7 +51,7 @@ class ToyFD(Solver):
             out.append(T.copy())
         return Solution(x, np.array(pr.output_times), np.array(out), {"steps": steps})
 
-    def expected_order(self, problem, params):
+    def expected_order(self, problem, params=None):
         return 2.0
 
 

@@ -1,0 +1,100 @@
+"""What a run is and what it leaves: plain records shared by the harness, the store and the reports.
+
+This module imports nothing else of :mod:`comparison` at run time, so every other module
+may import it (the harness and the store meet here instead of importing each other).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # annotations only
+    from .problem import Problem
+    from .solver import Solver
+
+#: The ``runs`` table: the contract's columns, then the harness's own.
+RUN_COLUMNS = [
+    "run_id", "problem", "solver", "resolution", "params", "n_points", "status", "message",
+    "setup_s", "solve_s", "jit_s", "total_s", "steps", "max_error", "l2_error", "versions", "host",
+]
+EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version", "output_times"]
+#: The ``values`` table: one row per run x output time x probe (and line sample).
+VALUE_COLUMNS = ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]
+EXTRA_VALUE_COLUMNS = ["kind", "s"]
+#: Every status a run can end with.
+STATUSES = ("ok", "skipped", "unavailable", "error", "diverged", "timeout", "crashed")
+#: Statuses whose stored runs are reused; the others may succeed next time.
+REUSED_STATUSES = ("ok", "skipped", "diverged")
+#: Samples along each of a problem's lines.
+LINE_SAMPLES = 101
+
+#: The counters a :class:`~comparison.Solution` may carry, with one name each for every solver.
+#: A solver may add its own, but never under another spelling of one of these.
+COUNTERS: dict[str, str] = {
+    "steps": "time steps taken",
+    "dofs": "unknowns (degrees of freedom or particles)",
+    "nnz": "non-zeros of the operator or system matrix",
+    "factorizations": "LU or Cholesky factorisations",
+    "nonlinear_iterations": "Newton or Picard iterations, summed over the steps",
+    "nonlinear_solver": "'newton' or 'picard'",
+    "linear_iterations": "Krylov iterations, summed over the solves",
+}
+#: Spellings that :data:`COUNTERS` replaced; the contract test refuses them.
+RETIRED_COUNTERS = ("lu_factorisations", "factorisations", "newton_iterations", "picard_iterations",
+                    "n_dofs", "iterations")
+
+
+class StudyInputError(ValueError):
+    """Bad input to a study: unknown name, impossible parameter or resolution."""
+
+
+class RunTimeout(Exception):
+    """Raised inside a run when it exceeds its time limit."""
+
+
+def json_default(o: Any) -> Any:
+    """``json.dumps`` for numpy scalars, tuples and sets; anything else by ``repr``."""
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, (tuple, set)):
+        return list(o)
+    return repr(o)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: a problem, a solver, a resolution and the solver's resolved parameters."""
+
+    problem: Problem
+    solver: str
+    resolution: int
+    params: Mapping[str, Any]
+    solver_class: type[Solver] | None = None  # an unregistered solver object passed in
+    timeout: float | None = None
+    line_samples: int = LINE_SAMPLES
+
+    @property
+    def params_json(self) -> str:
+        """The parameters as JSON with sorted keys (the ``params`` column)."""
+        return json.dumps(dict(self.params), sort_keys=True, default=json_default)
+
+
+@dataclass
+class RunResult:
+    """Plain data from one run: a ``runs`` row, its ``values`` rows, and its fields."""
+
+    run: dict[str, Any]
+    values: list[dict[str, Any]]
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def empty_row() -> dict[str, Any]:
+    """A ``runs`` row with every column and no values."""
+    return dict.fromkeys(RUN_COLUMNS + EXTRA_RUN_COLUMNS)
