@@ -18,21 +18,35 @@ from one process to the next. :func:`identity` builds it recursively:
 * bound methods with their object, ``functools.partial`` with its arguments.
 
 A value met again inside itself (a recursive closure) is named, not followed.
+
+Beside the problem's fingerprint, a run is keyed by its solver's code
+(:func:`code_version`) and parameters: :func:`run_key` puts them together.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import inspect
+import sys
 import types
 from collections.abc import Mapping
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["identity", "problem_fingerprint"]
+if TYPE_CHECKING:
+    from .records import Job
+
+__all__ = ["code_version", "identity", "problem_fingerprint", "run_key"]
+
+#: Bump when the harness changes what it measures, so stored runs are recomputed.
+HARNESS_VERSION = "1"
+#: Modules whose source is not part of a solver's code version (the framework and the base classes).
+_FRAMEWORK = {"comparison", "abc", "builtins"}
 
 
 def problem_fingerprint(problem: Any) -> str:
@@ -153,3 +167,57 @@ def _names(code: types.CodeType) -> list[str]:
         if isinstance(c, types.CodeType):
             out += [n for n in _names(c) if n not in out]
     return list(dict.fromkeys(out))
+
+
+# -- the solver's code ---------------------------------------------------------------------------
+def _source_modules(cls: type) -> list[str]:
+    """The modules of ``cls`` and its base classes (the framework's own excepted), and the
+    modules of their distribution's package that they import, transitively (a helper module
+    that a solver imports from is part of what it computes)."""
+    todo = [k.__module__ for k in cls.__mro__ if k.__module__.split(".")[0] not in _FRAMEWORK]
+    seen: list[str] = []
+    while todo:
+        name = todo.pop()
+        module = sys.modules.get(name)
+        if name in seen or module is None:
+            continue
+        seen.append(name)
+        top = name.split(".")[0]
+        for value in vars(module).values():
+            used = value.__name__ if inspect.ismodule(value) else getattr(value, "__module__", None)
+            if isinstance(used, str) and used.split(".")[0] == top and used not in seen:
+                todo.append(used)
+    return seen
+
+
+@functools.cache
+def code_version(cls: type) -> str:
+    """A hash of a solver's source: the modules of its class and base classes (the framework's
+    own excepted), the modules of their package that they import, and every module of a leaf
+    package (one without subpackages) that one of them lives in: a method package is one unit."""
+    h = hashlib.sha256(HARNESS_VERSION.encode())
+    files: set[Path] = set()
+    for name in _source_modules(cls):
+        path = getattr(sys.modules.get(name), "__file__", None)
+        if not path:
+            continue
+        p = Path(path)
+        in_package = "." in name or p.name == "__init__.py"
+        files.update(p.parent.glob("*.py") if in_package and _is_leaf(p.parent) else [p])
+    for f in sorted(files):
+        h.update(f.read_bytes())
+    if not files:
+        with contextlib.suppress(OSError, TypeError):
+            h.update(inspect.getsource(cls).encode())
+    return h.hexdigest()[:16]
+
+
+def _is_leaf(folder: Path) -> bool:
+    return not any((sub / "__init__.py").exists() for sub in folder.iterdir() if sub.is_dir())
+
+
+def run_key(job: Job, cls: type | None) -> str:
+    """The store key of a run: problem fingerprint, solver, resolution, parameters, code version."""
+    parts = [problem_fingerprint(job.problem), job.solver, str(job.resolution), job.params_json,
+             code_version(cls) if cls is not None else "missing"]
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]

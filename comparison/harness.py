@@ -10,12 +10,8 @@ problem's reference. Every outcome is a row: one run's failure never stops the o
 from __future__ import annotations
 
 import contextlib
-import functools
-import hashlib
-import inspect
 import itertools
 import json
-import os
 import platform
 import signal
 import socket
@@ -23,8 +19,8 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -32,121 +28,36 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import metrics
-from .fingerprint import problem_fingerprint
+from . import metrics, references
+from .executors import check_executor, execute
+from .fingerprint import code_version, problem_fingerprint, run_key
 from .problem import Problem, evaluate_field, line_points
+from .records import (
+    EXTRA_RUN_COLUMNS,
+    EXTRA_VALUE_COLUMNS,
+    LINE_SAMPLES,
+    RUN_COLUMNS,
+    STATUSES,
+    VALUE_COLUMNS,
+    Job,
+    RunResult,
+    RunTimeout,
+    StudyInputError,
+    empty_row,
+    json_default,
+)
 from .registry import UnknownNameError, get_problem, get_reference, get_solver
+from .solution import Solution
 from .solver import Solver
+from .store import Store
 
-#: Bump when the harness changes what it measures, so stored runs are recomputed.
-HARNESS_VERSION = "1"
-
-RUN_COLUMNS = [
-    "run_id", "problem", "solver", "resolution", "params", "n_points", "status", "message",
-    "setup_s", "solve_s", "jit_s", "total_s", "steps", "max_error", "l2_error", "versions", "host",
+__all__ = [
+    "EXTRA_RUN_COLUMNS", "EXTRA_VALUE_COLUMNS", "LINE_SAMPLES", "RUN_COLUMNS", "STATUSES", "VALUE_COLUMNS",
+    "Job", "RunResult", "RunTimeout", "Study", "StudyInputError", "code_version", "expand_params", "make_jobs",
+    "problem_fingerprint", "run_job", "run_key", "run_study", "truth_for",
 ]
-EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version", "output_times"]
-VALUE_COLUMNS = ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]
-EXTRA_VALUE_COLUMNS = ["kind", "s"]
-STATUSES = ("ok", "skipped", "unavailable", "error", "diverged", "timeout")
-LINE_SAMPLES = 101
 
-
-class StudyInputError(ValueError):
-    """Bad input to a study: unknown name, impossible parameter or resolution."""
-
-
-class RunTimeout(Exception):
-    """Raised inside a run when it exceeds its time limit."""
-
-
-# -- what a run is --------------------------------------------------------------------
-@dataclass(frozen=True)
-class Job:
-    """One run: a problem, a solver, a resolution and the solver's resolved parameters."""
-
-    problem: Problem
-    solver: str
-    resolution: int
-    params: Mapping[str, Any]
-    solver_class: type[Solver] | None = None  # an unregistered solver object passed in
-    timeout: float | None = None
-    line_samples: int = LINE_SAMPLES
-
-    @property
-    def params_json(self) -> str:
-        return json.dumps(dict(self.params), sort_keys=True, default=_json_default)
-
-
-@dataclass
-class RunResult:
-    """Plain data from one run: a ``runs`` row, its ``values`` rows, and its fields."""
-
-    run: dict[str, Any]
-    values: list[dict[str, Any]]
-    fields: dict[str, np.ndarray] = field(default_factory=dict)
-
-
-# -- fingerprints -------------------------------------------------------------------------
-def _json_default(o: Any) -> Any:
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, (tuple, set)):
-        return list(o)
-    return repr(o)
-
-
-def _source_modules(cls: type) -> list[str]:
-    """The modules of ``cls`` and its base classes (the framework's own excepted), and the
-    modules of their package that they import, transitively (a helper module of ``methods``
-    that a solver imports from is part of what it computes)."""
-    todo = [k.__module__ for k in cls.__mro__
-            if k.__module__ != "builtins" and k.__module__.split(".")[0] not in {"comparison", "abc"}]
-    seen: list[str] = []
-    while todo:
-        name = todo.pop()
-        module = sys.modules.get(name)
-        if name in seen or module is None:
-            continue
-        seen.append(name)
-        top = name.split(".")[0]
-        for value in vars(module).values():
-            used = value.__name__ if inspect.ismodule(value) else getattr(value, "__module__", None)
-            if isinstance(used, str) and used.split(".")[0] == top and used not in seen:
-                todo.append(used)
-    return seen
-
-
-@functools.cache
-def code_version(cls: type[Solver]) -> str:
-    """A hash of the solver's source: the modules of its class and of its base classes (the
-    framework's own excepted) and the modules of their package that they import, and the whole
-    package of a method package below ``methods``."""
-    h = hashlib.sha256(HARNESS_VERSION.encode())
-    files: set[Path] = set()
-    for name in _source_modules(cls):
-        path = getattr(sys.modules.get(name), "__file__", None)
-        if not path:
-            continue
-        p = Path(path)
-        package = name.rsplit(".", 1)[0] if "." in name else ""
-        files.update(p.parent.glob("*.py") if package and package != "methods" else [p])
-    for f in sorted(files):
-        h.update(f.read_bytes())
-    if not files:
-        with contextlib.suppress(OSError, TypeError):
-            h.update(inspect.getsource(cls).encode())
-    return h.hexdigest()[:16]
-
-
-def run_key(job: Job, cls: type[Solver] | None) -> str:
-    """The store key: problem, solver, resolution, parameters, code version."""
-    parts = [problem_fingerprint(job.problem), job.solver, str(job.resolution), job.params_json,
-             code_version(cls) if cls is not None else "missing"]
-    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
-
+Field = Callable[[np.ndarray, float], np.ndarray]
 
 _VERSION_PACKAGES = ("numpy", "scipy", "scikit-fem", "fenics-dolfinx", "dolfinx-solver-real", "pandas")
 
@@ -169,18 +80,17 @@ def _version(pkg: str) -> str | None:
 
 
 # -- the truth a run is measured against ---------------------------------------------------
-_reference_cache: dict[str, Any] = {}
+def truth_for(problem: Problem) -> tuple[Field | None, str]:
+    """The field errors are measured against, and a description of it.
 
-
-def truth_for(problem: Problem) -> tuple[Callable[[np.ndarray, float], np.ndarray] | None, str]:
-    """The field errors are measured against, and a description of it."""
+    A reference is built once per problem (by fingerprint) and process, through the one
+    reference cache (:mod:`comparison.references`).
+    """
     if problem.exact is not None:
         return problem.exact, "exact"
     if problem.reference:
-        key = f"{problem.reference}:{problem_fingerprint(problem)}"
-        if key not in _reference_cache:
-            _reference_cache[key] = get_reference(problem.reference)(problem)
-        ref = _reference_cache[key]
+        name = problem.reference
+        ref = references.cached(name, "harness", problem, {}, lambda: get_reference(name)(problem))
         desc = getattr(ref, "description", None) or f"reference {problem.reference}"
         return ref, str(desc)
     return None, "none"
@@ -221,7 +131,7 @@ def _is_root() -> bool:
 def run_job(job: Job) -> RunResult:
     """Run one job and measure it; never raises for a failure of the solver."""
     problem = job.problem
-    row: dict[str, Any] = {c: None for c in RUN_COLUMNS + EXTRA_RUN_COLUMNS}
+    row = empty_row()
     row.update(problem=problem.name, solver=job.solver, resolution=int(job.resolution),
                params=job.params_json, versions=library_versions(), host=socket.gethostname(),
                dx=problem.domain.spacing(job.resolution), steps=None, n_points=None,
@@ -242,17 +152,16 @@ def run_job(job: Job) -> RunResult:
         return RunResult(row, values)
     start = time.perf_counter()
     try:
-        solver = cls()
-        solver.params = dict(job.params)  # so that `supports` can see e.g. the cell type
+        solver = cls(**job.params)  # the parameters are bound here, once
         supported, reason = solver.supports(problem)
         if not supported:
             row.update(status="skipped", message=reason or "not supported")
             return RunResult(row, values)
         with contextlib.suppress(Exception):
-            row["expected_order"] = solver.expected_order(problem, dict(job.params))
+            row["expected_order"] = solver.expected_order(problem)
         with _time_limit(job.timeout):
             t0 = time.perf_counter()
-            solver.setup(problem, job.resolution, **dict(job.params))
+            solver.setup(problem, job.resolution)
             t1 = time.perf_counter()
             jit_setup = solver.jit_seconds
             solution = solver.solve()
@@ -268,7 +177,7 @@ def run_job(job: Job) -> RunResult:
         return RunResult(row, values)
     row["n_points"] = int(solution.n_points)
     row["steps"] = solution.counters.get("steps")
-    row["counters"] = json.dumps(solution.counters, sort_keys=True, default=_json_default)
+    row["counters"] = json.dumps(solution.counters, sort_keys=True, default=json_default)
     if not np.all(np.isfinite(solution.values)):
         bad = int(np.argmax(~np.all(np.isfinite(solution.values), axis=1)))
         row.update(status="diverged", message=f"non-finite values from t = {solution.times[bad]:g} on")
@@ -294,7 +203,8 @@ def _one_line(exc: BaseException) -> str:
     return text
 
 
-def _measure(problem: Problem, solution: Any, truth: Any, samples: int) -> tuple[list[dict], dict, dict]:
+def _measure(problem: Problem, solution: Solution, truth: Field | None,
+             samples: int) -> tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, Any]]:
     """Probe and line values at every output time; errors at the final time."""
     rows: list[dict[str, Any]] = []
     dim = problem.dim
@@ -340,7 +250,7 @@ class Study:
 
     runs: pd.DataFrame
     values: pd.DataFrame
-    store: Any = None
+    store: Store | None = None
 
     def ok(self) -> pd.DataFrame:
         """The runs that finished with status ``ok``."""
@@ -450,7 +360,7 @@ def run_study(
     resolutions: Iterable[int] | int,
     params: Mapping[str, Any] | None = None,
     executor: str = "serial",
-    store: Any = None,
+    store: Store | str | Path | None = None,
     *,
     workers: int | None = None,
     scheduler: str | None = None,
@@ -480,16 +390,13 @@ def run_study(
     missing
         ``"raise"`` for an unknown solver name, or ``"record"`` it as ``unavailable``.
     """
-    from .store import Store
-
     if isinstance(problems, (str, Problem)):
         problems = [problems]
     if isinstance(solvers, (str, Solver)) or (isinstance(solvers, type) and issubclass(solvers, Solver)):
         solvers = [solvers]
     if isinstance(resolutions, (int, np.integer)):
         resolutions = [int(resolutions)]
-    if executor not in {"serial", "process", "dask"}:
-        raise StudyInputError(f"unknown executor {executor!r}; use serial, process or dask")
+    check_executor(executor)
     jobs = make_jobs(problems, solvers, resolutions, params, missing=missing, timeout=timeout,
                      line_samples=line_samples)
     root = _is_root()
@@ -497,14 +404,15 @@ def run_study(
         store = Store(store) if root else None
     if not root:
         store = None
+    db: Store | None = store
 
     results: list[RunResult | None] = [None] * len(jobs)
     keys = [run_key(j, j.solver_class or _safe_get(j.solver)) for j in jobs]
     todo = []
     # under MPI every rank must run the same jobs (collective solves), so rank 0 only writes
-    reuse = store is not None and _mpi_world()[1] == 1
+    reuse = db is not None and _mpi_world()[1] == 1
     for i, key in enumerate(keys):
-        cached = store.load(key) if reuse else None
+        cached = db.load(key) if db is not None and reuse else None
         if cached is not None:
             results[i] = cached
         else:
@@ -517,22 +425,22 @@ def run_study(
         for v in result.values:
             v["run_id"] = keys[i]
         results[i] = result
-        if store is not None:
-            store.save(keys[i], result)
+        if db is not None:
+            db.save(keys[i], result)
         if bar is not None:
             j = jobs[i]
             bar.set_postfix_str(f"{j.problem.name} {j.solver} N={j.resolution}: {result.run['status']}")
             bar.update(1)
 
     try:
-        _execute(executor, [jobs[i] for i in todo], todo, finish, workers, scheduler)
+        execute(executor, [jobs[i] for i in todo], todo, run_job, finish, workers, scheduler)
     finally:
         if bar is not None:
             bar.close()
     runs = pd.DataFrame([r.run for r in results if r is not None], columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
     vals = pd.DataFrame([v for r in results if r is not None for v in r.values],
                         columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS)
-    return Study(runs, vals, store)
+    return Study(runs, vals, db)
 
 
 def _safe_get(name: str) -> type[Solver] | None:
@@ -549,67 +457,3 @@ def _progress(total: int, done: int, enabled: bool) -> Any:
 
     # disable=None: no bar when stderr is not a terminal (CI logs, pipes)
     return tqdm(total=total, initial=done, unit="run", dynamic_ncols=True, file=sys.stderr, disable=None)
-
-
-# -- executors -------------------------------------------------------------------------------
-def _run_pickled(blob: bytes) -> bytes:
-    import cloudpickle
-
-    return cloudpickle.dumps(run_job(cloudpickle.loads(blob)))
-
-
-def _execute(kind: str, jobs: Sequence[Job], index: Sequence[int], finish: Callable[[int, RunResult], None],
-             workers: int | None, scheduler: str | None) -> None:
-    if not jobs:
-        return
-    if kind == "serial":
-        for i, job in zip(index, jobs):
-            finish(i, run_job(job))
-        return
-    import cloudpickle
-
-    blobs = [cloudpickle.dumps(j) for j in jobs]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if kind == "process":
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_pickled, b): (i, job) for b, i, job in zip(blobs, index, jobs)}
-            for fut in as_completed(futures):
-                i, job = futures[fut]
-                finish(i, _unpickle_result(fut, job))
-        return
-    # dask.distributed
-    try:
-        from dask.distributed import Client, LocalCluster
-        from dask.distributed import as_completed as dask_completed
-    except ImportError as exc:  # pragma: no cover - depends on the extra
-        raise StudyInputError("the dask executor needs heatbench[dask] (dask.distributed)") from exc
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    try:
-        futures = {client.submit(_run_pickled, b, pure=False): (i, job) for b, i, job in zip(blobs, index, jobs)}
-        for fut in dask_completed(list(futures)):
-            i, job = futures[fut]
-            finish(i, _unpickle_result(fut, job))
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
-def _unpickle_result(fut: Any, job: Job) -> RunResult:
-    import cloudpickle
-
-    try:
-        return cloudpickle.loads(fut.result())
-    except Exception as exc:  # the worker itself died
-        row = {c: None for c in RUN_COLUMNS + EXTRA_RUN_COLUMNS}
-        row.update(problem=job.problem.name, solver=job.solver, resolution=job.resolution,
-                   params=job.params_json, status="error", message=f"worker failed: {_one_line(exc)}")
-        return RunResult(row, [])

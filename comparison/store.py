@@ -1,7 +1,7 @@
 """The results store: SQLite in WAL mode, one row per finished run.
 
 A run is keyed by problem (a fingerprint of its data), solver, resolution, parameters
-and a hash of the solver's code (:func:`comparison.harness.run_key`). Each run is
+and a hash of the solver's code (:func:`comparison.fingerprint.run_key`). Each run is
 committed as soon as it ends, so a study that is killed loses nothing that had finished
 and, started again, resumes where it stopped. Runs whose status is ``error``,
 ``timeout`` or ``unavailable`` are not reused: they may succeed next time.
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-REUSED_STATUSES = ("ok", "skipped", "diverged")
+from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, REUSED_STATUSES, RUN_COLUMNS, VALUE_COLUMNS, RunResult
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -62,7 +62,7 @@ class Store:
         self.close()
 
     # -- one run --------------------------------------------------------------------
-    def save(self, key: str, result: Any) -> None:
+    def save(self, key: str, result: RunResult) -> None:
         """Write a run, its values and its fields in one transaction."""
         buf = io.BytesIO()
         if result.fields:
@@ -74,10 +74,8 @@ class Store:
             if result.fields:
                 self._db.execute("INSERT INTO fields VALUES (?, ?)", (key, buf.getvalue()))
 
-    def load(self, key: str, reuse: tuple[str, ...] = REUSED_STATUSES) -> Any:
+    def load(self, key: str, reuse: tuple[str, ...] = REUSED_STATUSES) -> RunResult | None:
         """The stored run under ``key`` if its status is one that is reused, else None."""
-        from .harness import RunResult
-
         hit = self._db.execute("SELECT row FROM runs WHERE key = ?", (key,)).fetchone()
         if hit is None:
             return None
@@ -98,15 +96,11 @@ class Store:
     # -- everything -----------------------------------------------------------------
     def runs(self) -> pd.DataFrame:
         """All stored runs, the newest row per key."""
-        from .harness import EXTRA_RUN_COLUMNS, RUN_COLUMNS
-
         rows = [json.loads(r) for (r,) in self._db.execute("SELECT row FROM runs ORDER BY created")]
         return pd.DataFrame(rows, columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
 
     def values(self) -> pd.DataFrame:
         """All stored probe and line values."""
-        from .harness import EXTRA_VALUE_COLUMNS, VALUE_COLUMNS
-
         rows = [v for (r,) in self._db.execute("SELECT rows FROM run_values") for v in json.loads(r)]
         return pd.DataFrame(rows, columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS)
 
