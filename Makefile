@@ -4,7 +4,7 @@ PYTHON ?= $(shell pyenv which python3.12 2>/dev/null || command -v python3.12 ||
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-OUT ?= reports/jiang2011
+OUT ?=
 
 .PHONY: setup run-all test bench lint quick clean
 
@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run-all: $(STAMP)
-	$(BIN)/heatbench run-all --out $(OUT)
+	$(BIN)/heatbench run-all $(if $(OUT),--out $(OUT))
 
 quick: $(STAMP)
 	$(BIN)/heatbench run-all --quick --out reports/quick

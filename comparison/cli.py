@@ -11,9 +11,13 @@ import json
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import __version__
+
+if TYPE_CHECKING:
+    from .harness import Study
+    from .studyfile import StudySpec
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
@@ -50,12 +54,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", metavar="DIR", help="output folder (default results/PROBLEM)")
     _executor_args(r)
 
-    a = sub.add_parser("run-all", help="run the paper reproduction study",
-                       description="Run the study file (default: the Jiang et al. 2011 reproduction) and write "
-                                   "its report into --out.")
-    a.add_argument("--out", metavar="DIR", default="reports/jiang2011", help="output folder (default %(default)s)")
+    a = sub.add_parser("run-all", help="run a whole study (default: the installed study marked default)",
+                       description="Run a study file (a registered study's name or a TOML file; default: the "
+                                   "installed study marked `default = true`) and write its report into --out.")
+    a.add_argument("--out", metavar="DIR", help="output folder (default: the study's `out`, else results/NAME)")
     a.add_argument("--quick", action="store_true", help="coarse resolutions and fewer seeds, for a first look")
-    a.add_argument("--study", metavar="FILE", help="a study TOML file (default cases/studies/jiang2011.toml)")
+    a.add_argument("--study", metavar="NAME|FILE", help="a registered study or a study TOML file")
     _executor_args(a)
 
     rep = sub.add_parser("report", help="rewrite the tables and figures from a results folder",
@@ -184,8 +188,8 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write(out: Path, study: Any, title: str, published: Path | None = None, order: Sequence[str] | None = None,
-           intro: str = "", spec: Any = None) -> Path:
+def _write(out: Path, study: Study, title: str, published: Path | None = None, order: Sequence[str] | None = None,
+           intro: str = "", spec: StudySpec | None = None) -> Path:
     """The generic report (``report.md``, or ``all-runs.md`` under a study's own report), then the study's."""
     from .report import load_published, write_report
     from .studyfile import study_report
@@ -193,7 +197,7 @@ def _write(out: Path, study: Any, title: str, published: Path | None = None, ord
     meta = {"title": title, "published": _portable(published), "problems": list(order or []),
             "intro": intro, "study": _portable(spec.path if spec is not None else None)}
     (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
-    own = spec is not None and spec.report
+    own = spec is not None and spec.report is not None
     report = write_report(out, study.runs, study.values, title=title, published=load_published(published),
                           store=study.store, problem_order=order, intro=intro,
                           filename="all-runs.md" if own else "report.md")
@@ -235,10 +239,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_run_all(args: argparse.Namespace) -> int:
     from .store import Store
-    from .studyfile import DEFAULT_STUDY, load_study, run_study_file
+    from .studyfile import load_study, run_study_file
 
-    spec = load_study(args.study or DEFAULT_STUDY, quick=args.quick)
-    out = Path(args.out)
+    spec = load_study(args.study, quick=args.quick)  # refuses an unregistered report writer, before anything
+    out = Path(args.out or spec.out or f"results/{spec.name}")
     out.mkdir(parents=True, exist_ok=True)
     with Store(out / "results.sqlite") as store:
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
@@ -260,6 +264,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     meta = {}
     if (out / "study.json").exists():
         meta = json.loads((out / "study.json").read_text())
+    spec = None
+    if _located(meta.get("study")) is not None:  # its report writer is checked before anything is written
+        from .studyfile import load_study
+
+        spec = load_study(_located(meta["study"]))
     with Store(db) as store:
         runs = store.runs()
         wanted = None
@@ -272,11 +281,6 @@ def cmd_report(args: argparse.Namespace) -> int:
         values = values[values["run_id"].isin(set(runs["run_id"]))]
         study = Study(runs, values, store)
         published = _located(meta.get("published"))
-        spec = None
-        if _located(meta.get("study")) is not None:
-            from .studyfile import load_study
-
-            spec = load_study(_located(meta["study"]))
         report = _write(out, study, meta.get("title", "heatbench results"), published,
                         meta.get("problems") or None, meta.get("intro", ""), spec)
     print(f"wrote {report}")
@@ -304,7 +308,7 @@ def _located(stored: str | None) -> Path | None:
     return p if p.exists() else None
 
 
-def _print_summary(study: Any, report: Path) -> None:
+def _print_summary(study: Study, report: Path) -> None:
     counts = study.runs["status"].value_counts().to_dict()
     print(f"{len(study.runs)} runs ({', '.join(f'{v} {k}' for k, v in counts.items())}); wrote {report}")
 
@@ -328,7 +332,7 @@ COMMANDS = {"list": cmd_list, "run": cmd_run, "run-all": cmd_run_all, "report": 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``heatbench`` console script."""
-    from .harness import StudyInputError
+    from .records import StudyInputError
     from .registry import UnknownNameError
     from .solver import ParameterError
 

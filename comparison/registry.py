@@ -17,6 +17,7 @@ import importlib
 import importlib.metadata
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar, overload
 
 from .problem import FieldFunction, Problem
@@ -25,6 +26,8 @@ from .solver import Solver
 SOLVER_GROUP = "heatbench.solvers"
 PROBLEM_GROUP = "heatbench.problems"
 REPORT_GROUP = "heatbench.reports"
+#: Study files shipped by a distribution: name -> the path of its TOML (a ``str`` or ``Path``).
+STUDY_GROUP = "heatbench.studies"
 
 #: A report writer: ``writer(out, study, spec) -> path of the report it wrote (or None)``;
 #: ``study`` is a :class:`~comparison.harness.Study`, ``spec`` the
@@ -244,6 +247,18 @@ def get_report(name: str) -> ReportWriter:
     if name in _broken_reports:
         raise UnknownNameError(f"report writer {name!r} could not be loaded: {_broken_reports[name]}")
     raise _unknown("report writer", name, list(_reports))
+
+
+def list_studies() -> dict[str, Path]:
+    """The study files that installed distributions ship, by name (entry points of
+    ``heatbench.studies`` naming the path of a TOML file); broken ones are left out."""
+    out: dict[str, Path] = {}
+    for ep in importlib.metadata.entry_points(group=STUDY_GROUP):
+        try:
+            out[ep.name] = Path(ep.load())
+        except Exception:  # a broken distribution must not hide the others
+            continue
+    return dict(sorted(out.items()))
 
 
 def solver_status(name: str) -> SolverStatus:

@@ -90,3 +90,57 @@ def test_resolutions_and_solvers_in_every_spelling(tmp_path):
 def test_a_problem_after_resolutions_is_named_in_the_error(capsys, tmp_path):
     assert main(["run", "-s", "fem-skfem", "-n", "5", "slab-1d", "--out", str(tmp_path)]) == 2
     assert "PROBLEM comes first" in capsys.readouterr().err
+
+
+# -- a study file is data: its report writer is a registered name, never code to import ----------------
+DANGEROUS_STUDY = """
+title = "runs shutil.rmtree if the report key were imported"
+report = "shutil:rmtree"
+[[group]]
+problem = "slab-1d"
+solvers = ["fem-skfem"]
+resolutions = [5]
+"""
+
+
+def _snapshot(folder) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_study_naming_an_unregistered_report_writer_is_refused_and_touches_nothing(tmp_path, capsys):
+    study = tmp_path / "study.toml"
+    study.write_text(DANGEROUS_STUDY)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.sqlite").write_bytes(b"not touched")
+    (out / "study.json").write_text('{"study": "%s", "title": "x"}' % study)
+    before = _snapshot(out)
+    for args in (["run-all", "--study", str(study), "--out", str(out)], ["report", str(out)]):
+        code = main([*args, "--no-progress"] if args[0] == "run-all" else args)
+        err = capsys.readouterr().err
+        assert code == 2, args
+        assert "unknown report writer 'shutil:rmtree'" in err and len(err.strip().splitlines()) == 1
+        assert _snapshot(out) == before  # nothing written, nothing deleted
+    # a new folder is not even created
+    assert main(["run-all", "--study", str(study), "--out", str(tmp_path / "new"), "--no-progress"]) == 2
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_registered_report_writer_is_called_by_name(tmp_path):
+    from comparison.registry import register_report
+
+    calls = []
+
+    @register_report("test-writer")
+    def writer(out, study, spec):
+        calls.append((spec.name, sorted(study.runs["status"])))
+        path = out / "own.md"
+        path.write_text("own report\n")
+        return path
+
+    study = tmp_path / "mine.toml"
+    study.write_text(DANGEROUS_STUDY.replace('"shutil:rmtree"', '"test-writer"').replace("title", 'name = "mine"\ntitle'))
+    out = tmp_path / "out"
+    assert main(["run-all", "--study", str(study), "--out", str(out), "--no-progress"]) == 0
+    assert calls == [("mine", ["ok"])]  # one run of fem-skfem at N = 5
+    assert (out / "own.md").read_text() == "own report\n" and (out / "all-runs.md").exists()
