@@ -30,6 +30,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check comparison methods cases tests benchmarks
+	$(BIN)/mypy comparison
 
 clean:
 	rm -rf $(VENV) .pytest_cache

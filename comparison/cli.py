@@ -201,7 +201,7 @@ def _write(out: Path, study: Study, title: str, published: Path | None = None, o
     report = write_report(out, study.runs, study.values, title=title, published=load_published(published),
                           store=study.store, problem_order=order, intro=intro,
                           filename="all-runs.md" if own else "report.md")
-    return (study_report(spec, out, study) if own else None) or report
+    return (study_report(spec, out, study) if spec is not None and own else None) or report
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -314,7 +314,7 @@ def _print_summary(study: Study, report: Path) -> None:
 
 
 def _mpi_rank() -> int:
-    mpi = sys.modules.get("mpi4py.MPI")
+    mpi: Any = sys.modules.get("mpi4py.MPI")
     if mpi is None:
         import os
 

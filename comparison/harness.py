@@ -57,7 +57,8 @@ __all__ = [
     "problem_fingerprint", "run_job", "run_key", "run_study", "truth_for",
 ]
 
-Field = Callable[[np.ndarray, float], np.ndarray]
+#: A field ``f(x, t)``: the exact solution or a reference.
+Field = Callable[[np.ndarray, float], Any]
 
 _VERSION_PACKAGES = ("numpy", "scipy", "scikit-fem", "fenics-dolfinx", "dolfinx-solver-real", "pandas")
 
@@ -215,17 +216,17 @@ def _measure(problem: Problem, solution: Solution, truth: Field | None,
     exact_fields = []
     for t in solution.times:
         t = float(t)
-        groups = [("probe", probe_names, probe_x, None)]
+        groups: list[tuple[str, list[str], np.ndarray, np.ndarray | None]] = [("probe", probe_names, probe_x, None)]
         for lname, (lx, s) in line_sets.items():
             groups.append(("line", [lname] * lx.shape[1], lx, s))
-        for kind, names, x, s in groups:
+        for kind, names, x, arc in groups:
             if x.shape[1] == 0:
                 continue
             v = solution.evaluate(x, t)
             ex = evaluate_field(truth, x, t) if truth is not None else np.full(x.shape[1], np.nan)
             for k in range(x.shape[1]):
                 rows.append({
-                    "t": t, "probe": names[k], "kind": kind, "s": None if s is None else float(s[k]),
+                    "t": t, "probe": names[k], "kind": kind, "s": None if arc is None else float(arc[k]),
                     "x": float(x[0, k]), "y": float(x[1, k]) if dim > 1 else None,
                     "z": float(x[2, k]) if dim > 2 else None, "value": float(v[k]),
                     "exact": float(ex[k]), "abs_error": float(abs(v[k] - ex[k])),
@@ -322,17 +323,17 @@ def make_jobs(
     ``"*"`` holds parameters for every solver that has them. Bad input raises before
     anything runs.
     """
-    problems = [_as_problem(p) for p in problems]
-    solvers = [_as_solver(s, missing) for s in solvers]
-    resolutions = list(resolutions)
-    for n in resolutions:
+    chosen = [_as_problem(p) for p in problems]
+    named = [_as_solver(s, missing) for s in solvers]
+    sizes = list(resolutions)
+    for n in sizes:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
             raise StudyInputError(f"resolution {n!r} must be an integer of at least 3")
-    if not problems or not solvers or not resolutions:
+    if not chosen or not named or not sizes:
         raise StudyInputError("a study needs at least one problem, one solver and one resolution")
     jobs = []
-    for problem in problems:
-        for name, cls in solvers:
+    for problem in chosen:
+        for name, cls in named:
             registered = cls is not None and _registered(name, cls)
             sweep = expand_params(_solver_params(cls, name, params))
             for user in sweep:
@@ -342,7 +343,7 @@ def make_jobs(
                     merged = {k: v for k, v in problem.defaults.items() if k in cls.parameters}
                     merged.update(user)
                     resolved = cls.resolve(merged)
-                for n in resolutions:
+                for n in sizes:
                     jobs.append(Job(problem, name, int(n), resolved, None if registered else cls, timeout, line_samples))
     return jobs
 

@@ -90,7 +90,7 @@ def cached(
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-                np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in to_arrays(ref).items()})
+                np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in to_arrays(ref).items()})  # type: ignore[arg-type]
                 os.replace(tmp, path)
             except OSError:
                 pass

@@ -265,8 +265,7 @@ def solver_status(name: str) -> SolverStatus:
     """Availability of a solver: importable back end, or the reason it is not."""
     _load()
     if name not in _solvers:
-        reason = _broken.get(name) or "not registered"
-        return SolverStatus(name, False, reason)
+        return SolverStatus(name, False, _broken.get(name) or "not registered")
     cls = _solvers[name]
     ok, reason = cls.available()
     return SolverStatus(name, ok, reason, cls.family, cls.description)

@@ -66,7 +66,7 @@ class Store:
         """Write a run, its values and its fields in one transaction."""
         buf = io.BytesIO()
         if result.fields:
-            np.savez_compressed(buf, **{k: np.asarray(v) for k, v in result.fields.items()})
+            np.savez_compressed(buf, **{k: np.asarray(v) for k, v in result.fields.items()})  # type: ignore[arg-type]
         with self._db:
             self._db.execute("DELETE FROM runs WHERE key = ?", (key,))
             self._db.execute("INSERT INTO runs VALUES (?, ?, ?)", (key, time.time(), json.dumps(result.run, default=str)))
