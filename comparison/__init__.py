@@ -2,18 +2,24 @@
 
 The public API: value objects (:class:`Box`, :class:`Material`, :class:`Dirichlet`,
 :class:`Neumann`, :class:`Problem`), the :class:`Solver` interface and its
-:class:`Solution`, the registry, and :func:`run_study`.
+:class:`Solution`, the registry (solvers, problems, references, report writers, studies),
+and :func:`run_study`. The framework names no method, problem or study of its own: they
+come in through the registry's entry points, heatbench's own as any plugin's.
 """
 
 from .problem import Box, Dirichlet, Material, Neumann, Problem, evaluate_field, line_points
 from .registry import (
     get_problem,
     get_reference,
+    get_report,
     get_solver,
     list_problems,
+    list_reports,
     list_solvers,
+    list_studies,
     register_problem,
     register_reference,
+    register_report,
     register_solver,
     solver_status,
 )
@@ -35,12 +41,16 @@ __all__ = [
     "evaluate_field",
     "get_problem",
     "get_reference",
+    "get_report",
     "get_solver",
     "line_points",
     "list_problems",
+    "list_reports",
     "list_solvers",
+    "list_studies",
     "register_problem",
     "register_reference",
+    "register_report",
     "register_solver",
     "run_study",
     "solver_status",
