@@ -255,9 +255,9 @@ class Problem:
         registered reference (``"mol"``, ``"dolfinx"``).
     defaults
         Parameter values this problem suggests to every solver that has the parameter
-        (the paper's ``h_factor = 1.1`` for the plate, say). User parameters win.
+        (``{"h_factor": 1.1}`` for particle methods, say). User parameters win.
     info
-        Free-form metadata: a description, equations of the paper, a steady solution.
+        Free-form metadata: a description, the source of the equations, a steady solution.
     """
 
     name: str
