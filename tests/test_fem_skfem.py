@@ -3,8 +3,12 @@ the nonlinear iterations, and parameter checks. Problems are built inline with e
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
+from support import Run, observed_order, sine_problem
+from support import run as run_solver
 
 from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem
 from methods.fem_skfem import ConvergenceError, FemSkfem, time_steps
@@ -15,18 +19,15 @@ RNG = np.random.default_rng(0)
 DIM_OF = {"interval": 1, "triangle": 2, "quadrilateral": 2, "tetrahedron": 3, "hexahedron": 3}
 
 
-def run(problem: Problem, resolution: int, **params):
-    solver = FemSkfem()
-    solver.setup(problem, resolution, **params)
-    return solver, solver.solve()
+run = partial(run_solver, FemSkfem)  # every run here is fem-skfem's: run(problem, resolution, **params)
 
 
-def l2_error(solver: FemSkfem, solution, exact, t: float) -> float:
-    """Exact-by-quadrature L2 norm of u_h - u on the solver's mesh (8th-order rule)."""
+def l2_error(r: Run, exact, t: float) -> float:
+    """Exact-by-quadrature L2 norm of u_h - u on the run's mesh (8th-order rule)."""
     import skfem
 
-    basis = skfem.Basis(solver.mesh, solver.basis.elem, intorder=8)  # same DOF numbering
-    uh = basis.interpolate(solution.at(t))
+    basis = skfem.Basis(r.solver.mesh, r.solver.basis.elem, intorder=8)  # same DOF numbering
+    uh = basis.interpolate(r.solution.at(t))
     x = np.asarray(basis.global_coordinates())
     u = exact(x.reshape(x.shape[0], -1), t).reshape(x.shape[1:])
     return float(np.sqrt(np.sum((np.asarray(uh) - u) ** 2 * basis.dx)))
@@ -106,7 +107,7 @@ def test_steady_polynomial_reproduced(cell, degree, resolution):
     problem = polynomial_problem(
         dim, zero, f, 0.0, lap, lambda x: np.zeros((dim, x.shape[1])), grad, times=(1e6, 2e6)
     ).with_(initial=0.0)
-    solver, sol = run(problem, resolution, degree=degree, cell=cell, dt=1e6)
+    sol = run(problem, resolution, degree=degree, cell=cell, dt=1e6).solution
     # backward Euler with dt = 1e6 damps the start-up transient by ~1e-6 per step: round-off remains
     assert np.abs(sol.at(2e6) - f(sol.points)).max() < 1e-10
     x = RNG.random((dim, 50))
@@ -125,7 +126,7 @@ def test_transient_polynomial_with_time_dependent_data(cell, theta):
     q, lap_q, grad_q = quadratic_field(dim)
     r, lap_r, grad_r = linear_field(dim)
     problem = polynomial_problem(dim, q, r, lap_q, lap_r, grad_q, grad_r, times=(0.013, 0.05))
-    solver, sol = run(problem, 4, degree=2, cell=cell, theta=theta, dt=0.01)
+    sol = run(problem, 4, degree=2, cell=cell, theta=theta, dt=0.01).solution
     for t in (0.013, 0.05):
         # exact up to round-off of the solves
         assert np.abs(sol.at(t) - problem.exact(sol.points, t)).max() < 1e-10
@@ -146,31 +147,15 @@ def test_neumann_flux_case_of_the_issue():
         output_times=(0.1, 0.25),
         exact=exact,
     )
-    _, sol = run(problem, 5, degree=2, dt=0.03)
+    sol = run(problem, 5, degree=2, dt=0.03).solution
     # exact up to round-off
     assert np.abs(sol.at(0.25) - exact(sol.points, 0.25)).max() < 1e-12
     # P1 cannot hold x^2/2, so the same run with P1 must show a visible error (the test can fail)
-    _, sol1 = run(problem, 5, degree=1, dt=0.03)
+    sol1 = run(problem, 5, degree=1, dt=0.03).solution
     assert np.abs(sol1.evaluate(np.array([[0.375]]), 0.25) - exact(np.array([[0.375]]), 0.25)).max() > 1e-4
 
 
 # -- convergence orders --------------------------------------------------------------------------
-def sine_problem(dim: int, t_end: float) -> Problem:
-    def exact(x, t):
-        return np.exp(-dim * np.pi**2 * t) * np.prod(np.sin(np.pi * x), axis=0)
-
-    box = Box((0.0,) * dim, (1.0,) * dim)
-    return Problem(
-        "sine",
-        box,
-        Material(),
-        {s: Dirichlet(0.0) for s in box.sides},
-        initial=exact,
-        output_times=(t_end,),
-        exact=exact,
-    )
-
-
 @pytest.mark.parametrize(
     "cell, degree, resolutions, dt",
     [
@@ -187,11 +172,8 @@ def test_spatial_order_in_l2(cell, degree, resolutions, dt):
     # spatial error and must fall as h^(degree + 1).
     dim, t = DIM_OF[cell], 0.05
     problem = sine_problem(dim, t)
-    errors = []
-    for n in resolutions:
-        solver, sol = run(problem, n, degree=degree, cell=cell, theta=0.5, dt=dt)
-        errors.append(l2_error(solver, sol, problem.exact, t))
-    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    errors = [l2_error(run(problem, n, degree=degree, cell=cell, theta=0.5, dt=dt), problem.exact, t) for n in resolutions]
+    orders = observed_order([problem.domain.spacing(n) for n in resolutions], errors).pairwise
     # asymptotic rates on halved meshes; 0.15 allows the pre-asymptotic drift of coarse meshes
     assert abs(orders[-1] - (degree + 1)) < 0.15, (errors, orders)
     assert FemSkfem().expected_order(problem, {"degree": degree}) == degree + 1
@@ -201,11 +183,9 @@ def test_spatial_order_in_l2(cell, degree, resolutions, dt):
 def test_time_order(theta, order):
     # P2 on 201 nodes: the spatial L2 error (~1e-10) is far below the time error of these steps.
     problem = sine_problem(1, 0.1)
-    errors = []
-    for dt in (0.02, 0.01, 0.005):
-        solver, sol = run(problem, 101, degree=2, theta=theta, dt=dt)
-        errors.append(l2_error(solver, sol, problem.exact, 0.1))
-    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    dts = (0.02, 0.01, 0.005)
+    errors = [l2_error(run(problem, 101, degree=2, theta=theta, dt=dt), problem.exact, 0.1) for dt in dts]
+    orders = observed_order(dts, errors).pairwise
     # first-order BE / second-order CN; 0.1 covers the O(dt) correction to the leading term
     assert abs(orders[-1] - order) < 0.1, (errors, orders)
 
@@ -230,20 +210,20 @@ def steady_nonlinear(x):
 def test_nonlinear_steady_newton_and_picard():
     problem = nonlinear_problem()
     x = np.linspace(0, 1, 401)[None]
-    _, newton = run(problem, 41, degree=2, dt=2.0)
+    newton = run(problem, 41, degree=2, dt=2.0).solution
     # P2 on h = 1/40 resolves sqrt(1 + 3x) to ~1e-6; the steady state is reached after 10 BE steps of dt = 2
     assert np.abs(newton.evaluate(x, 20.0) - steady_nonlinear(x)).max() < 1e-5
-    _, picard = run(problem, 41, degree=2, dt=2.0, nonlinear_solver="picard")
+    picard = run(problem, 41, degree=2, dt=2.0, nonlinear_solver="picard").solution
     # both iterate the same discrete equations to 1e-10
     assert np.abs(picard.at(20.0) - newton.at(20.0)).max() < 1e-8
     # Newton converges quadratically, Picard linearly: Newton needs fewer iterations
-    assert newton.counters["newton_iterations"] < picard.counters["newton_iterations"]
+    assert newton.counters["nonlinear_iterations"] < picard.counters["nonlinear_iterations"]
 
 
 def test_newton_converges_in_few_iterations():
     # small steps from a good initial guess: quadratic convergence reaches 1e-10 in a few iterations
-    _, sol = run(nonlinear_problem(times=(0.02, 0.05)), 21, degree=2, dt=1e-3, theta=0.5)
-    per_step = sol.counters["newton_iterations"] / sol.counters["steps"]
+    sol = run(nonlinear_problem(times=(0.02, 0.05)), 21, degree=2, dt=1e-3, theta=0.5).solution
+    per_step = sol.counters["nonlinear_iterations"] / sol.counters["steps"]
     assert sol.counters["steps"] == 50
     assert 1.0 <= per_step <= 4.0
 
@@ -256,8 +236,8 @@ def test_nonlinear_path_matches_linear_path():
     r, lap_r, grad_r = linear_field(dim)
     linear = polynomial_problem(dim, q, r, lap_q, lap_r, grad_q, grad_r, k=2.0, times=(0.05,))
     as_callable = linear.with_(material=Material(lambda T: 2.0 + 0.0 * T, 3.0))
-    _, a = run(linear, 5, degree=1, cell="triangle", theta=0.5, dt=0.01)
-    _, b = run(as_callable, 5, degree=1, cell="triangle", theta=0.5, dt=0.01)
+    a = run(linear, 5, degree=1, cell="triangle", theta=0.5, dt=0.01).solution
+    b = run(as_callable, 5, degree=1, cell="triangle", theta=0.5, dt=0.01).solution
     # same discrete equations; the Newton tolerance is 1e-10
     assert np.abs(a.at(0.05) - b.at(0.05)).max() < 1e-9
     # and P1 is not exact here, so the comparison is not trivially between two exact fields
@@ -322,19 +302,18 @@ def test_initial_jump_against_series():
         output_times=(0.1,),
         exact=exact,
     )
-    errors = []
-    for dt in (0.002, 0.001):
-        solver, sol = run(problem, 41, degree=2, dt=dt)
-        errors.append(l2_error(solver, sol, exact, 0.1))
+    dts = (0.002, 0.001)
+    errors = [l2_error(run(problem, 41, degree=2, dt=dt), exact, 0.1) for dt in dts]
     # measured 8.8e-4 at dt = 1e-3 (the BE time error; P2 space error is ~1e-7 here)
     assert errors[-1] < 1e-3
     # first order in time: halving dt halves the error
-    assert abs(np.log2(errors[0] / errors[1]) - 1.0) < 0.05
+    assert abs(observed_order(dts, errors).alpha - 1.0) < 0.05
 
 
 def test_interpolator_and_default_cell():
     problem = sine_problem(2, 0.05)
-    solver, sol = run(problem, 9, degree=2, dt=5e-3, theta=0.5)
+    r = run(problem, 9, degree=2, dt=5e-3, theta=0.5)
+    solver, sol = r.solver, r.solution
     # cell="auto" is quadrilateral in 2D
     assert solver.cell == "quadrilateral" and sol.counters["cells"] == 64
     # the corners carry the Dirichlet zero; a point 1e-13 outside (round-off) is moved onto the boundary
