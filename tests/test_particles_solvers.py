@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support import observed_order, run
 
 from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, get_problem, get_solver
 
@@ -19,12 +20,6 @@ TABLE1 = {
 }
 # Table 2 of [J11]: FO-SSPH plate centre
 TABLE2 = {0.05: 80.69, 0.1: 154.93, 0.5: 199.96}
-
-
-def run(name: str, problem: Problem, N: int, **params):
-    solver = get_solver(name)()
-    solver.setup(problem, N, **{**dict(problem.defaults), **params})
-    return solver.solve()
 
 
 def cube_problem() -> Problem:
@@ -64,10 +59,9 @@ def test_bad_parameters_are_named() -> None:
 def test_slab_regular_fo_ssph_second_order() -> None:
     slab = get_problem("slab-1d").with_(output_times=(0.02,))
     Ns = (21, 41, 81, 121)
-    errs = [error_at(run("fo-ssph", slab, N), slab, (0.5,), 0.02) for N in Ns]
-    dx = 1.0 / (np.array(Ns) - 1)
-    orders = np.log(np.array(errs[:-1]) / errs[1:]) / np.log(dx[:-1] / dx[1:])
-    assert orders.min() >= 1.8  # the issue's bar; the wide central difference is second order
+    errs = [error_at(run("fo-ssph", slab, N).solution, slab, (0.5,), 0.02) for N in Ns]
+    orders = observed_order([slab.domain.spacing(N) for N in Ns], errs).pairwise
+    assert min(orders) >= 1.8  # the issue's bar; the wide central difference is second order
     assert errs[-1] < 2e-4  # and the error is small in absolute terms (measured 6e-5)
 
 
@@ -77,7 +71,7 @@ def test_slab_irregular_fo_ssph_in_the_range_of_table1_and_sph_worse() -> None:
         fo, sph = [], []
         for seed in range(6):
             for name, out in (("fo-ssph", fo), ("sph", sph)):
-                sol = run(name, slab, N, distribution="irregular", gamma=0.5, seed=seed)
+                sol = run(name, slab, N, distribution="irregular", gamma=0.5, seed=seed).solution
                 i = int(np.argmin(np.abs(sol.points[0] - 0.5)))
                 assert sol.points[0, i] == 0.5  # the middle particle is kept fixed
                 out.append([abs(sol.at(t)[i] - slab.exact(np.array([[0.5]]), t)[0]) for t in (0.02, 0.1)])
@@ -93,7 +87,7 @@ def test_plate_centre_matches_table2() -> None:
     """81 x 81, h = 1.1 dx (problem default), explicit Euler, dt = 1e-5: 50 000 steps."""
     plate = get_problem("plate").with_(output_times=(0.05, 0.1, 0.5))
     assert plate.defaults["h_factor"] == 1.1
-    sol = run("fo-ssph", plate, 81)
+    sol = run("fo-ssph", plate, 81).solution
     assert sol.counters["steps"] == 50_000
     for t, paper in TABLE2.items():
         centre = sol.evaluate(np.array([[0.5], [0.5]]), t)[0]
@@ -103,18 +97,16 @@ def test_plate_centre_matches_table2() -> None:
 @pytest.mark.parametrize("case", ["mixed-2d-dirichlet", "mixed-2d-neumann"])
 def test_mixed_2d_converges(case: str) -> None:
     problem = get_problem(case).with_(output_times=(0.05,))
-    errs = []
-    for N in (11, 21, 41):
-        sol = run("fo-ssph", problem, N)
-        errs.append(np.abs(sol.at(0.05) - problem.exact(sol.points, 0.05)).max())
-    orders = np.log2(np.array(errs[:-1]) / errs[1:])
-    assert orders.min() > 1.8, errs  # regular particles: second order (measured 2.0)
+    Ns = (11, 21, 41)
+    errs = [run("fo-ssph", problem, N).max_error for N in Ns]  # at t = 0.05, on the particles and the probes
+    orders = observed_order([problem.domain.spacing(N) for N in Ns], errs).pairwise
+    assert min(orders) > 1.8, errs  # regular particles: second order (measured 2.0)
     assert errs[-1] < 1e-2
 
 
 def test_mixed_2d_neumann_top_is_insulated() -> None:
     problem = get_problem("mixed-2d-neumann").with_(output_times=(0.05,))
-    sol = run("fo-ssph", problem, 41)
+    sol = run("fo-ssph", problem, 41).solution
     x = np.linspace(0.1, 0.9, 9)
     top = sol.evaluate(np.stack([x, np.ones(9)]), 0.05)
     exact = problem.exact(np.stack([x, np.ones(9)]), 0.05)
@@ -124,32 +116,28 @@ def test_mixed_2d_neumann_top_is_insulated() -> None:
 @pytest.mark.parametrize("case", ["nonlinear-1d-a", "nonlinear-1d-b", "nonlinear-1d-c"])
 def test_nonlinear_steady_state(case: str) -> None:
     problem = get_problem(case).with_(output_times=(2.0,))
-    sol = run("fo-ssph", problem, 41, dt=None)  # quick form: the stable explicit step, the steady state is the same
+    sol = run("fo-ssph", problem, 41, dt=None).solution  # quick form: the stable explicit step, the steady state is the same
     err = np.abs(sol.at(2.0) - problem.info["steady"](sol.points)).max()
     assert err < 2e-3  # the issue's bar (measured 0.6e-3 - 1.5e-3 with dt = 1e-5)
 
 
 def test_cube_3d_converges_and_every_solver_runs() -> None:
     cube = cube_problem().with_(output_times=(0.02,))
-    errs = []
-    for N in (6, 11, 16):
-        sol = run("fo-ssph", cube, N, time_integrator="exponential")  # exact in time: the spatial error only
-        errs.append(np.abs(sol.at(0.02) - cube.exact(sol.points, 0.02)).max())
-    dx = 1.0 / (np.array([6, 11, 16]) - 1)
-    orders = np.log(np.array(errs[:-1]) / errs[1:]) / np.log(dx[:-1] / dx[1:])
-    assert orders.min() > 1.6, (errs, orders)  # second order, pre-asymptotic at N = 6 (measured 1.9)
+    Ns = (6, 11, 16)
+    errs = [run("fo-ssph", cube, N, time_integrator="exponential").max_error for N in Ns]  # exact in time: space only
+    orders = observed_order([cube.domain.spacing(N) for N in Ns], errs).pairwise
+    assert min(orders) > 1.6, (errs, orders)  # second order, pre-asymptotic at N = 6 (measured 1.9)
     for name in PARTICLE_SOLVERS[1:]:
-        sol = run(name, cube, 8, dt=None)
-        err = np.abs(sol.at(0.02) - cube.exact(sol.points, 0.02)).max()
+        err = run(name, cube, 8, dt=None).max_error
         assert np.isfinite(err) and err < 0.6  # runs and stays bounded (solution max 0.55)
 
 
 @pytest.mark.parametrize("integrator", ["rk4", "theta", "exponential"])
 def test_integrators_agree_on_the_slab(integrator: str) -> None:
     slab = get_problem("slab-1d").with_(output_times=(0.05,))
-    ref = run("fo-ssph", slab, 41, time_integrator="exponential").at(0.05)
+    ref = run("fo-ssph", slab, 41, time_integrator="exponential").solution.at(0.05)
     dt = 1e-4 if integrator != "theta" else 1e-5
-    got = run("fo-ssph", slab, 41, time_integrator=integrator, dt=dt, theta=0.5).at(0.05)
+    got = run("fo-ssph", slab, 41, time_integrator=integrator, dt=dt, theta=0.5).solution.at(0.05)
     assert np.abs(got - ref).max() < 1e-6  # time error only; the spatial error is 1e-3
 
 
@@ -186,7 +174,7 @@ def test_neumann_flux_steady_linear_field_is_exact(name: str) -> None:
     u = spsolve(solver.system.L.tocsc(), -solver.system.c(0.0))
     exact = problem.exact(solver.ps.x[:, solver.free], 0.0)
     assert np.abs(u - exact).max() < 1e-9  # round-off only (the assembled operators are exact for linears)
-    sol = run(name, problem, 11, time_integrator="theta", dt=1.0)
+    sol = run(name, problem, 11, time_integrator="theta", dt=1.0).solution
     assert np.abs(sol.at(60.0) - problem.exact(sol.points, 60.0)).max() < 1e-9
 
 
@@ -203,7 +191,7 @@ def test_time_dependent_dirichlet_and_source() -> None:
         output_times=(0.01, 0.025),
         exact=lambda x, t: x[0] ** 2 + t,
     )
-    sol = run("msph", problem, 15, distribution="irregular", seed=2, dt=1e-4)
+    sol = run("msph", problem, 15, distribution="irregular", seed=2, dt=1e-4).solution
     for t in problem.output_times:
         assert np.abs(sol.at(t) - problem.exact(sol.points, t)).max() < 1e-10  # round-off only
 
@@ -212,8 +200,8 @@ def test_plate_ssph_weights_variant_is_almost_identical() -> None:
     """Spec 2.2: the SSPH-weight reading of the gradient changes the centre by a few hundredths."""
     plate = get_problem("plate").with_(output_times=(0.05,))
     centre = np.array([[0.5], [0.5]])
-    kgc = run("fo-ssph", plate, 81).evaluate(centre, 0.05)[0]
-    ssph = run("fo-ssph", plate, 81, gradient="ssph").evaluate(centre, 0.05)[0]
+    kgc = run("fo-ssph", plate, 81).solution.evaluate(centre, 0.05)[0]
+    ssph = run("fo-ssph", plate, 81, gradient="ssph").solution.evaluate(centre, 0.05)[0]
     assert 1e-4 < abs(ssph - kgc) < 0.05  # different operators, the same answer to a few hundredths (measured 0.013)
     assert abs(ssph - TABLE2[0.05]) < 0.15
 
@@ -221,12 +209,10 @@ def test_plate_ssph_weights_variant_is_almost_identical() -> None:
 @pytest.mark.parametrize("kernel", ["cubic", "quintic", "wendland", "gaussian"])
 def test_every_kernel_converges_at_second_order(kernel: str) -> None:
     slab = get_problem("slab-1d").with_(output_times=(0.1,))
-    errs = []
-    for N in (21, 41, 81):
-        sol = run("fo-ssph", slab, N, kernel=kernel, h_factor=1.3)
-        errs.append(np.abs(sol.at(0.1) - slab.exact(sol.points, 0.1)).max())
-    orders = np.log2(np.array(errs[:-1]) / errs[1:])
-    assert orders.min() > 1.8, (errs, orders)  # corrected gradient, regular particles: second order (measured 2.06-2.13)
+    Ns = (21, 41, 81)
+    errs = [run("fo-ssph", slab, N, kernel=kernel, h_factor=1.3).max_error for N in Ns]  # at t = 0.1
+    orders = observed_order([slab.domain.spacing(N) for N in Ns], errs).pairwise
+    assert min(orders) > 1.8, (errs, orders)  # corrected gradient, regular particles: second order (measured 2.06-2.13)
     assert get_solver("fo-ssph")().expected_order(slab, {"kernel": kernel}) == 2.0
 
 
@@ -234,6 +220,6 @@ def test_every_kernel_converges_at_second_order(kernel: str) -> None:
 def test_laplacian_form_solvers_with_k_of_T(name: str) -> None:
     """k(T) in the Laplacian forms: k Lap T + k'(T)|grad T|^2 (CSPM, MSPH), harmonic mean (Brookshaw)."""
     problem = get_problem("nonlinear-1d-b").with_(output_times=(2.0,))
-    sol = run(name, problem, 41, dt=None)
+    sol = run(name, problem, 41, dt=None).solution
     err = np.abs(sol.at(2.0) - problem.info["steady"](sol.points)).max()
     assert err < 2e-3  # measured 3e-5 - 4e-5 with dt = 1e-5: all three are second order on regular particles
