@@ -120,7 +120,8 @@ def step_cost(N: int, steps: int, repeats: int = 5) -> dict:
     about as long as a triad measurement) for both backends, the bytes of the operator as
     assembled and as each backend stores it, and triad bandwidths at both working sets,
     measured alternately with the kernels."""
-    from methods.particles.integrators import FusedStep, compiled_euler
+    from methods.particles.integrators import compiled_euler
+    from methods.particles.kernels_scipy import FusedStep
 
     solver = plate_operator(N)
     L, c = solver.system.L, solver.system.c(0.0)

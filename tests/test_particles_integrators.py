@@ -8,7 +8,20 @@ from scipy import sparse
 from scipy.linalg import expm
 
 from comparison import ParameterError
-from methods.particles.integrators import FusedStep, SemiDiscrete, dominant_eigenvalue, integrate, stable_step
+from methods.particles.integrators import (
+    METHODS,
+    RK4,
+    ExplicitEuler,
+    FusedEuler,
+    NumbaEuler,
+    SemiDiscrete,
+    Theta,
+    dominant_eigenvalue,
+    integrate,
+    make_stepper,
+    stable_step,
+)
+from methods.particles.kernels_scipy import FusedStep
 
 
 def _system(L: sparse.spmatrix, c: np.ndarray) -> SemiDiscrete:
@@ -268,3 +281,89 @@ def test_compiled_euler_with_more_threads_than_rows() -> None:
     assert r.returncode == 0, r.stderr
     err, segments = r.stdout.split()
     assert float(err) <= 1e-15 and int(segments) >= 1
+
+
+# -- the steppers ----------------------------------------------------------------------------
+def test_rk4_tableau_meets_the_order_conditions_and_its_stability_function() -> None:
+    from fractions import Fraction as F
+
+    c = [F(x) for x in RK4.C]
+    A = [[F(a) for a in row] + [F(0)] * (4 - len(row)) for row in RK4.A]
+    b = [F(w, RK4.B_DENOMINATOR) for w in RK4.B]
+    Ac = [sum(A[i][j] * c[j] for j in range(4)) for i in range(4)]
+    AAc = [sum(A[i][j] * Ac[j] for j in range(4)) for i in range(4)]
+    assert all(c[i] == sum(A[i]) for i in range(4))  # row sums: the stage times
+    # the eight conditions of order 4 (Hairer, Norsett & Wanner I, Table II.2.1), exactly in rationals
+    conditions = [
+        (sum(b), F(1)),
+        (sum(bi * ci for bi, ci in zip(b, c)), F(1, 2)),
+        (sum(bi * ci**2 for bi, ci in zip(b, c)), F(1, 3)),
+        (sum(bi * x for bi, x in zip(b, Ac)), F(1, 6)),
+        (sum(bi * ci**3 for bi, ci in zip(b, c)), F(1, 4)),
+        (sum(bi * ci * x for bi, ci, x in zip(b, c, Ac)), F(1, 8)),
+        (sum(bi * sum(A[i][j] * c[j] ** 2 for j in range(4)) for i, bi in enumerate(b)), F(1, 12)),
+        (sum(bi * x for bi, x in zip(b, AAc)), F(1, 24)),
+    ]
+    assert all(lhs == rhs for lhs, rhs in conditions)
+    # R(z) = 1 + z b^T (I - z A)^-1 1 from the tableau, against the polynomial the stepper states
+    Af, bf = np.array(A, dtype=float), np.array(b, dtype=float)
+    for z in (-0.3, -2.0 + 1.5j, -2.785):
+        R = 1.0 + z * bf @ np.linalg.solve(np.eye(4) - z * Af, np.ones(4))
+        assert abs(RK4.stability_function(z) - R) <= 1e-14 * abs(R) + 1e-15  # round-off of a 4x4 solve
+
+
+def _linear_systems() -> dict[str, SemiDiscrete]:
+    L = _laplacian_1d(40)
+    c = np.linspace(0.0, 1.0, 40)
+    c_of_t = lambda t: np.sin(50.0 * t) * c  # noqa: E731
+    return {
+        "constant": _system(L, c),
+        "time-dependent": SemiDiscrete(n=40, rhs=lambda t, u: L @ u + c_of_t(t), L=L, affine=c_of_t,
+                                       affine_constant=False, stability_operator=L),
+    }
+
+
+@pytest.mark.parametrize("kind", ["constant", "time-dependent"])
+@pytest.mark.parametrize("backend", ["numba", "scipy"])
+def test_euler_back_ends_advance_as_the_plain_steps(backend: str, kind: str) -> None:
+    if backend == "numba":
+        pytest.importorskip("numba")
+    s = _linear_systems()[kind]
+    stepper = make_stepper(s, "euler", 1e-4, backend=backend)
+    expected = {("numba", "constant"): NumbaEuler, ("numba", "time-dependent"): NumbaEuler,
+                ("scipy", "constant"): FusedEuler, ("scipy", "time-dependent"): ExplicitEuler}
+    assert type(stepper) is expected[backend, kind]
+    plain = ExplicitEuler(s, 1e-4)
+    u0 = np.sin(np.linspace(0, 3, 40))
+    before = u0.copy()
+    u = stepper.advance(u0, 0.001, 0.00205, 1e-4)  # 10 steps of dt, then one of dt / 2
+    ref = u0
+    for t, h in [(0.001 + k * 1e-4, 1e-4) for k in range(10)] + [(0.002, 0.00205 - 0.001 - 10 * 1e-4)]:
+        ref = plain.step(t, ref, h)
+    assert stepper.steps == plain.steps == 11
+    # the fused and compiled steps round differently from u + h (L u + c): 11 steps of round-off
+    assert np.abs(u - ref).max() <= 1e-13 * np.abs(ref).max()
+    assert np.abs(stepper.step(0.001, u0, 1e-4) - plain.step(0.001, u0, 1e-4)).max() <= 1e-14 * np.abs(u0).max()
+    np.testing.assert_array_equal(u0, before)  # a step leaves its argument as it was
+
+
+def test_theta_counts_one_factorization_per_step_size() -> None:
+    s = _system(_laplacian_1d(20), np.ones(20))
+    # outputs 0.15 and 0.3 with dt 0.1: steps 0.1, 0.05, 0.1, 0.05, so two step sizes
+    _, rep = integrate(s, np.zeros(20), np.array([0.15, 0.3]), "theta", dt=0.1, theta=0.5)
+    assert rep.steps == 4 and rep.counters == {"factorizations": 2}
+    stepper = Theta(s, 0.1, theta=0.5)
+    stepper.advance(np.zeros(20), 0.0, 0.3, 0.1)
+    assert stepper.counters == {"factorizations": 1} and stepper.steps == 3
+
+
+def test_every_method_is_a_stepper_with_the_common_counter_names() -> None:
+    from comparison.records import COUNTERS, RETIRED_COUNTERS
+
+    s = _linear_systems()["constant"]
+    for name in METHODS:
+        stepper = make_stepper(s, name, 1e-5, backend="scipy")
+        stepper.advance(np.ones(40), 0.0, 1e-4, 1e-5)
+        assert stepper.steps >= 1
+        for counter in stepper.counters:  # the common names, or the Euler back end's one descriptor
+            assert counter not in RETIRED_COUNTERS and (counter in COUNTERS or counter == "backend")

@@ -172,10 +172,8 @@ class ParticleSolver(Solver):
         T0 = problem.initial_values(self.ps.x)
         u0 = T0[self.free]
         times = np.asarray(problem.output_times)
-        uvals, report = integrate(
-            self.system, u0, times, p["time_integrator"], p["dt"], p["theta"], p["allow_unstable"],
-            backend=p["backend"],
-        )
+        uvals, report = integrate(self.system, u0, times, p["time_integrator"], dt=p["dt"], theta=p["theta"],
+                                  allow_unstable=p["allow_unstable"], backend=p["backend"])
         values = np.empty((times.size, self.ps.n))
         for k, t in enumerate(times):
             values[k, self.free] = uvals[k]
