@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from heatbench_toyplugin import ToyFD, toy_decay
+from support import observed_order, run
 
 from comparison import Solution, run_study
 from comparison.harness import StudyInputError, make_jobs
@@ -76,10 +77,9 @@ def test_errors_are_measured_against_the_exact_solution():
     study = run_study([toy_decay()], [ToyFD], [11, 21, 41])
     ok = study.runs
     assert (ok["status"] == "ok").all()
-    # central differences with dt ~ dx^2: second order; a fit over 3 halvings within 0.15 of 2
-    e = ok["max_error"].to_numpy()
-    order = np.polyfit(np.log(ok["dx"].to_numpy(float)), np.log(e), 1)[0]
-    assert abs(order - 2.0) < 0.15
+    # central differences with dt ~ dx^2: second order; a fit over 2 halvings within 0.15 of 2
+    fit = observed_order(ok["dx"].to_numpy(float), ok["max_error"].to_numpy())
+    assert abs(fit.alpha - 2.0) < 0.15, fit
     v = study.values
     mid = v[(v["probe"] == "mid") & (v["t"] == 0.1) & (v["run_id"] == ok["run_id"].iloc[-1])]
     exact = np.exp(-np.pi**2 * 0.1)
@@ -87,6 +87,14 @@ def test_errors_are_measured_against_the_exact_solution():
     assert mid["abs_error"].iloc[0] == pytest.approx(abs(mid["value"].iloc[0] - exact), abs=1e-15)
     # the line is sampled at 101 points at both output times
     assert len(v[(v["kind"] == "line") & (v["run_id"] == ok["run_id"].iloc[0])]) == 2 * 101
+
+
+def test_the_tests_run_helper_measures_as_the_harness():
+    study = run_study([toy_decay()], [ToyFD], [21], {"toy-fd": {"cfl": 0.3}})
+    r = run(ToyFD, toy_decay(), 21, cfl=0.3)
+    # tests/support.run promises the harness's yardstick: the same numbers, to the last bit
+    assert (r.max_error, r.l2_error) == (study.runs["max_error"].iloc[0], study.runs["l2_error"].iloc[0])
+    assert r.dx == study.runs["dx"].iloc[0] == 0.05
 
 
 def test_jit_time_is_reported_apart_from_setup():
@@ -261,7 +269,7 @@ def test_convergence_verdicts(errors, implicit, verdict) -> None:
     from comparison import metrics
 
     h = [0.1, 0.05, 0.025]
-    fit = metrics.observed_order(h, errors)
+    fit = observed_order(h, errors)
     assert metrics.convergence_verdict(fit, 2.0, errors, implicit) == verdict
 
 
