@@ -12,9 +12,8 @@ cannot render (no OpenGL context at all), :func:`contour_figure` falls back to m
 drew the figure (``HEATBENCH_FIELDS_BACKEND=matplotlib`` forces the fallback).
 
 The triangulation of a point set is the Delaunay triangulation (:func:`triangulate`),
-in a canonical order; for the regular grids of the paper's cases it splits each grid
-cell in two. VTU files (:func:`write_vtu`) are written through meshio (binary, zlib),
-and depend only on their input.
+in a canonical order; on a regular grid it splits each grid cell in two. VTU files
+(:func:`write_vtu`) are written through meshio (binary, zlib), and depend only on their input.
 """
 
 from __future__ import annotations
@@ -180,9 +179,9 @@ def _figure(panels: Sequence[Panel], path: Path, ncols: int, title: str, backend
     from matplotlib.colors import Normalize
     from matplotlib.tri import Triangulation
 
-    from .plots import _pyplot, _save
+    from .plots import pyplot, save
 
-    plt = _pyplot()
+    plt = pyplot()
     images = _pyvista_images(panels) if backend == "pyvista" else None
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.8 * ncols, 3.0 * nrows), squeeze=False)
@@ -215,7 +214,7 @@ def _figure(panels: Sequence[Panel], path: Path, ncols: int, title: str, backend
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
     plt.close(fig)
 
 

@@ -3,42 +3,76 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-#: One colour per method, the same in every figure.
-METHOD_COLOURS = {
-    "fo-ssph": "#d62728", "sph": "#ff7f0e", "sph-brookshaw": "#bcbd22", "cspm": "#9467bd",
-    "msph": "#8c564b", "fem-dolfinx": "#1f77b4", "fem-skfem": "#17becf", "efg": "#2ca02c",
-}
-_EXTRA = ["#e377c2", "#7f7f7f", "#393b79", "#637939", "#843c39", "#7b4173"]
-MARKERS = {"fem-dolfinx": "s", "fem-skfem": "D", "efg": "o"}
+#: The palette: the i-th solver (registered solvers by sorted name, then any other name) gets
+#: ``COLOURS[i]`` (beyond them, a hue a golden angle from the last) and ``MARKERS[i % len(MARKERS)]``.
+COLOURS = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
+    "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354", "#756bb1", "#636363",
+)
+MARKERS = ("o", "s", "D", "^", "v", "<", ">", "p", "h", "*", "X")
 LINESTYLES = ("-", "--", "-.", ":")
 
 
+@dataclass(frozen=True)
+class Style:
+    """The colour and marker of one solver, the same in every figure."""
+
+    colour: str
+    marker: str
+
+
+def palette(names: Iterable[str] = ()) -> dict[str, Style]:
+    """A distinct style per solver: every registered one (plugins included) by its place in the
+    sorted names, then the other ``names`` (unregistered), sorted, after them."""
+    from .registry import list_solvers
+
+    registered = list_solvers()
+    others = sorted(set(names) - set(registered))
+    return {name: Style(_colour(i), MARKERS[i % len(MARKERS)]) for i, name in enumerate([*registered, *others])}
+
+
+def _colour(i: int) -> str:
+    if i < len(COLOURS):
+        return COLOURS[i]
+    import colorsys
+
+    hue = (i - len(COLOURS)) * 0.618033988749895 % 1.0  # the golden angle: successive hues far apart
+    return "#{:02x}{:02x}{:02x}".format(*(round(255 * c) for c in colorsys.hsv_to_rgb(hue, 0.75, 0.8)))
+
+
 def styles(labels_and_solvers: list[tuple[str, str]]) -> dict[str, dict]:
-    """Matplotlib keywords per label: the method's colour, and a line style per variant of it."""
-    out, seen = {}, {}
+    """Matplotlib keywords per label: the solver's colour and marker, and a line style per variant of it."""
+    pal = palette(solver for _, solver in labels_and_solvers)
+    out: dict[str, dict] = {}
+    seen: dict[str, int] = {}
     for label, solver in labels_and_solvers:
         if label in out:
             continue
         k = seen.get(solver, 0)
         seen[solver] = k + 1
-        out[label] = {"color": colour(solver), "ls": LINESTYLES[k % len(LINESTYLES)],
-                      "marker": MARKERS.get(solver, "o" if k >= len(LINESTYLES) else None)}
+        out[label] = {"color": pal[solver].colour, "ls": LINESTYLES[k % len(LINESTYLES)], "marker": pal[solver].marker}
     return out
 
 
 def colour(solver: str) -> str:
-    """The colour of a method (a stable pick from a spare palette for plugins)."""
-    if solver in METHOD_COLOURS:
-        return METHOD_COLOURS[solver]
-    return _EXTRA[sum(map(ord, solver)) % len(_EXTRA)]
+    """The colour of a solver (see :func:`palette`)."""
+    return palette([solver])[solver].colour
 
 
-def _pyplot():
+def marker(solver: str) -> str:
+    """The marker of a solver (see :func:`palette`)."""
+    return palette([solver])[solver].marker
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the off-screen Agg back end, in the style of every heatbench figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,7 +83,8 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: Path) -> Path:
+def save(fig, path: Path) -> Path:
+    """Write a figure as PNG without a date or software stamp (the same figure gives the same bytes)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight", metadata={"Software": None})
     return path
@@ -60,7 +95,7 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
 
     ``curves`` has columns ``label, solver, t, s, value, exact``; one curve per label and time.
     """
-    plt = _pyplot()
+    plt = pyplot()
     times = sorted(curves["t"].unique())
     ncol = min(len(times), 3)
     nrow = math.ceil(len(times) / ncol)
@@ -85,7 +120,7 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
                bbox_to_anchor=(0.5, -0.02 - 0.03 * math.ceil(len(labels) / 4)))
     fig.suptitle(f"{problem}: profiles along {line}")
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save(fig, path)
     plt.close(fig)
     return out
 
@@ -95,7 +130,7 @@ def _loglog_per_label(ax, table: pd.DataFrame, keep: pd.Series, x: str, y: str) 
     st = styles(list(zip(table["label"], table["solver"])))
     for label, c in table[keep].groupby("label", sort=False):
         c = c.sort_values(x)
-        ax.loglog(c[x], c[y], label=label, ms=4, **{**st[label], "marker": st[label]["marker"] or "o"})
+        ax.loglog(c[x], c[y], label=label, ms=4, **st[label])
 
 
 def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str = "max_error") -> Path:
@@ -103,7 +138,7 @@ def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str
 
     ``table`` has columns ``label, solver, dx, <error>``.
     """
-    plt = _pyplot()
+    plt = pyplot()
     labels = table["label"].nunique() + 2
     wide = labels > 8  # a long legend goes beside the axes, not over the lines
     fig, ax = plt.subplots(figsize=(8.6 if wide else 5.2, max(3.9, 0.19 * labels) if wide else 3.9))
@@ -128,14 +163,14 @@ def convergence_figure(problem: str, table: pd.DataFrame, path: Path, error: str
     else:
         ax.legend(fontsize=7, loc="best", frameon=False)
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save(fig, path)
     plt.close(fig)
     return out
 
 
 def work_precision_figure(problem: str, table: pd.DataFrame, path: Path, error: str = "max_error") -> Path:
     """Error against CPU time (set-up + solve), log-log, one line per method and parameter set."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 3.9))
     _loglog_per_label(ax, table, (table[error] > 0) & (table["total_s"] > 0), "total_s", error)
     ax.set_xlabel("CPU time: set-up + solve (s)")
@@ -143,6 +178,6 @@ def work_precision_figure(problem: str, table: pd.DataFrame, path: Path, error: 
     ax.set_title(f"{problem}: work-precision")
     ax.legend(fontsize=7, loc="best", frameon=False)
     fig.tight_layout()
-    out = _save(fig, path)
+    out = save(fig, path)
     plt.close(fig)
     return out

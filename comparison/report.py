@@ -19,8 +19,6 @@ import pandas as pd
 
 from . import metrics, plots
 
-#: The paper's method names and the solvers that stand for them.
-PAPER_METHODS = {"fo-ssph": ("fo-ssph",), "efg": ("efg",), "fem": ("fem-dolfinx", "fem-skfem")}
 TIMING_COLUMNS = ("setup_s", "solve_s", "jit_s", "total_s")
 
 
@@ -99,7 +97,12 @@ def parse_params(params: Any) -> dict[str, Any]:
 
 # -- the published values --------------------------------------------------------------------
 def load_published(path: str | Path | None) -> pd.DataFrame | None:
-    """The paper's tables as data (``published-tables.csv``), or None."""
+    """A study's published values as data, or None.
+
+    One row per value: ``table, case, method, quantity, N, dx, t, value, unit, note`` and,
+    optionally, ``solvers``: the registered solvers standing for a published method that is
+    not one by name (space-separated; empty: the method's own name).
+    """
     if path is None or not Path(path).exists():
         return None
     return pd.read_csv(path)
@@ -226,21 +229,32 @@ def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.Dat
         lines += ["### Observed order of the max error (e = C dx^alpha)", "",
                   md_table(["solver", "N", "expected", "alpha (least squares)", "C", "pairwise", "verdict"], rows), "",
                   f"Verdicts: {metrics.VERDICTS}.", ""]
-    # CPU times from the paper
     if pub is not None and (pub["quantity"] == "cpu_time").any():
-        cpu = pub[pub["quantity"] == "cpu_time"]
-        rows = []
-        for method, g in cpu.groupby("method", sort=False):
-            for n, h in g.groupby("N"):
-                ours = runs[(runs["solver"].isin(PAPER_METHODS.get(method, (method,)))) & (runs["resolution"] == n)
-                            & (runs["status"] == "ok")]
-                mine = ", ".join(f"{r.label}: {r.total_s:.3g}" for r in ours.itertuples()) or "—"
-                rows.append([method, int(n), fmt(float(h["value"].iloc[0])), mine])
-        lines += ["### CPU time beside the paper's (seconds; other hardware, the paper's end time unknown)", "",
-                  md_table(["paper method", "N", "paper (s)", "ours: set-up + solve (s)"], rows), ""]
+        lines += _published_cpu(pub[pub["quantity"] == "cpu_time"], runs)
     if figures:
         lines += _figures(out, problem, runs, values)
     return lines
+
+
+def _published_cpu(cpu: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
+    """Published CPU times beside ours (set-up + solve) at the same N."""
+    rows = []
+    for method, g in cpu.groupby("method", sort=False):
+        for n, h in g.groupby("N"):
+            ours = runs[runs["solver"].isin(standing_for(h.iloc[0])) & (runs["resolution"] == n) & (runs["status"] == "ok")]
+            mine = ", ".join(f"{r.label}: {r.total_s:.3g}" for r in ours.itertuples()) or "—"
+            note = h["note"].dropna() if "note" in h else pd.Series(dtype=object)
+            rows.append([method, int(n), fmt(float(h["value"].iloc[0])), mine, fmt(note.iloc[0]) if len(note) else "—"])
+    return ["### Published CPU time beside ours (seconds)", "",
+            md_table(["published method", "N", "published (s)", "ours: set-up + solve (s)", "note"], rows), ""]
+
+
+def standing_for(row: pd.Series) -> tuple[str, ...]:
+    """The solvers a published row stands for: its ``solvers`` (space-separated), else its ``method``."""
+    solvers = row.get("solvers")
+    if isinstance(solvers, str) and solvers.strip():
+        return tuple(solvers.split())
+    return (str(row["method"]),)
 
 
 def _published_rows(pub: pd.DataFrame | None, probe: str, what: str, times: Sequence[float], kind: str = "g") -> list:
@@ -253,7 +267,7 @@ def _published_rows(pub: pd.DataFrame | None, probe: str, what: str, times: Sequ
             continue
         by_t = {round(float(t), 12): float(v) for t, v in zip(picked["t"], picked["value"])}
         note = picked["note"].dropna()
-        label = f"paper: {method}" + (f" ({note.iloc[0]})" if len(note) else "")
+        label = f"published: {method}" + (f" ({note.iloc[0]})" if len(note) else "")
         rows.append([label, str(int(n))] + [fmt(by_t.get(round(float(t), 12)), kind) for t in times])
     return rows
 

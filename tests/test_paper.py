@@ -11,19 +11,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from comparison import metrics, paper
+from cases.studies.jiang2011 import STUDY_FILE, tables
+from cases.studies.jiang2011.checks import QUICK
+from comparison import metrics
 from comparison.cli import main
 from comparison.fields import Panel, contour_figure, triangulate, write_vtu
-from comparison.studyfile import DEFAULT_STUDY
 
-PUBLISHED = DEFAULT_STUDY.parent / "jiang2011-published.csv"
+PUBLISHED = STUDY_FILE.with_name("published.csv")
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("jiang2011-quick")
     start = time.perf_counter()
-    code = main(["run-all", "--quick", "--out", str(out), "--no-progress"])
+    code = main(["run-all", "--quick", "--study", str(STUDY_FILE), "--out", str(out), "--no-progress"])
     return out, code, time.perf_counter() - start
 
 
@@ -85,7 +86,7 @@ def test_checks_hold_to_the_stated_tolerances(quick):
     failed = should[~should["passed"]]
     assert failed.empty, failed[["check", "ours", "reference", "tolerance"]].to_string()
     text = (out / "report.md").read_text()
-    tol = paper.QUICK
+    tol = QUICK
     # the summary states the tolerances the checks use
     for phrase in (f"to {tol.plate_paper:g} degC", f"within {tol.mixed_line:g} of the exact",
                    f"within {tol.nonlinear_steady:g} of the closed form"):
@@ -128,7 +129,7 @@ def test_table1_median_is_the_median_of_the_seeds(quick):
 def test_fit_of_the_paper_table1_gives_the_spec_numbers():
     pub = pd.read_csv(PUBLISHED)
     t1 = pub[pub["table"] == 1]
-    for t, (alpha, C) in paper.SPEC_TABLE1_FIT.items():
+    for t, (alpha, C) in tables.SPEC_TABLE1_FIT.items():
         g = t1[np.isclose(t1["t"], t)]
         fit = metrics.observed_order(g["dx"], g["value"])
         assert fit.alpha == pytest.approx(alpha, abs=0.006)  # the spec prints two decimals
@@ -181,12 +182,12 @@ def test_a_failed_solver_shows_its_status_in_the_tables(quick):
     runs["message"] = runs["message"].astype(object)
     runs.loc[failed, "message"] = "RuntimeError: boom"
     values = values[~values["run_id"].isin(runs.loc[failed, "run_id"])]
-    d = paper.Data(Study(runs, values, None))
+    q = tables.query(Study(runs, values, None))
     published = pd.read_csv(PUBLISHED)
-    t2 = paper.table2(d, published)
+    t2 = tables.table2(q, published)
     row = t2[t2["solver"] == "fo-ssph"].iloc[0]
     assert row["status(0.1)"] == "error" and math.isnan(row["T(0.1)"])  # the cell names the status, not a number
     assert (t2[t2["solver"] == "efg"]["status(0.1)"] == "ok").all()  # the other solvers are untouched
-    t1, _ = paper.table1(d, published)
+    t1 = tables.table1(q, published)
     fo = t1[t1["solver"] == "fo-ssph"]
     assert set(fo["irregular_status"]) <= {"error", "not run"} and (fo["irregular_status"] == "error").any()
