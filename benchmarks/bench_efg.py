@@ -8,6 +8,11 @@
 2. Set-up time (neighbours, MLS shape functions, VCI, sparse assembly, constraints) from
    21 x 21 to 321 x 321 nodes, with the ratios between successive sizes: linear in the
    number of nodes means a time ratio close to the node ratio (about 4).
+3. The SuperLU ordering of the plate's backward-Euler system (MLS, about 47 non-zeros per row
+   with the boundary multipliers): ``MMD_ATA``, what ``efg`` uses, against ``COLAMD``, SuperLU's
+   default: factorisation and solve times and the fill. When the ordering was chosen MMD_ATA
+   filled about as much and factorised 2-3 times and solved about 10 % faster (81 x 81: 0.2 s
+   and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: solves of 27 against 37 ms).
 
 Usage: ``python benchmarks/bench_efg.py [--quick] [--sizes 21,41,81,161,321]``.
 """
@@ -19,6 +24,7 @@ import resource
 import time
 
 import numpy as np
+import scipy.sparse.linalg as spla
 
 from comparison import get_problem
 from methods.efg import EFGSolver
@@ -88,6 +94,31 @@ def setup_scaling(resolutions: tuple[int, ...]) -> None:
         del solver
 
 
+def lu_orderings(resolutions: tuple[int, ...], dt: float = 1e-4, solves: int = 20) -> None:
+    """Factorise the plate's backward-Euler saddle-point system with each SuperLU ordering."""
+    problem = get_problem("plate").with_(output_times=(dt,))
+    print(f"SuperLU orderings of the backward-Euler system (plate, dt = {dt:g}; best of 3, median of {solves} solves)")
+    print(f"  {'N':>5} {'ordering':>8} {'rows':>8} {'factorise s':>11} {'solve ms':>9} {'nnz(L+U)':>10}")
+    for N in resolutions:
+        solver = EFGSolver()
+        solver.setup(problem, N, dt=dt, theta=1.0)
+        S, _ = solver._system(solver.M / dt + solver.K)  # what efg factorises once per step size
+        b = np.ones(S.shape[0])
+        for ordering in ("MMD_ATA", "COLAMD"):
+            factorise = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                lu = spla.splu(S, permc_spec=ordering)
+                factorise = min(factorise, time.perf_counter() - t0)
+            times = []
+            for _ in range(solves):
+                t0 = time.perf_counter()
+                lu.solve(b)
+                times.append(time.perf_counter() - t0)
+            print(f"  {N:5d} {ordering:>8} {S.shape[0]:8d} {factorise:11.3f} {1e3 * np.median(times):9.2f} "
+                  f"{lu.L.nnz + lu.U.nnz:10d}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="41 x 41 plate to t = 0.1; sizes up to 161")
@@ -101,6 +132,7 @@ def main() -> None:
     if args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     setup_scaling(sizes)
+    lu_orderings((41, 81) if args.quick else (81, 161))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Element-free Galerkin solver ``efg`` (methods/efg.py): MLS consistency, patch tests,
+"""Element-free Galerkin solver ``efg`` (methods/efg/): MLS consistency, patch tests,
 convergence, the paper's plate, mixed conditions and k(T)."""
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def test_cubic_spline_is_the_spec_formula():
 
 def consistency_errors(solver: EFGSolver) -> tuple[float, float]:
     """max |sum_I phi_I p(x_I) - p(x)| and the same for the gradients, at the Gauss points."""
-    exps = basis_exponents(solver.dim, solver.p["basis"])
+    exps = basis_exponents(solver.dim, solver.params["basis"])
     xq, _, idx, valid, phi, dphi = solver.quadrature()
     P = monomials(solver.nodes.T, exps)[idx] * valid[..., None]  # (n, K, m)
     x = xq.T
@@ -272,7 +272,8 @@ def test_nonlinear_conductivity_newton_and_picard(case):
     newton, picard = sols["newton"], sols["picard"]
     assert np.abs(newton.evaluate(x, 5.0) - prob.info["steady"](x)).max() < 1e-6  # steady closed form, N = 41
     assert np.abs(newton.values - picard.values).max() < 1e-8  # same discrete problem, tolerance 1e-10
-    assert newton.newton_iterations < picard.picard_iterations  # Newton converges faster
+    assert (newton.nonlinear_solver, picard.nonlinear_solver) == ("newton", "picard")
+    assert newton.nonlinear_iterations < picard.nonlinear_iterations  # Newton converges faster
 
 
 def test_nonconvergence_is_a_clear_error():

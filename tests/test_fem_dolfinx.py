@@ -1,7 +1,7 @@
 """fem-dolfinx: exactness, convergence orders, agreement with fem-skfem, Newton, MPI, reference.
 
-Kept small: the first run compiles a handful of forms with FFCx (seconds each, cached on
-disk afterwards); every problem here has a few hundred to a few thousand DOFs.
+Kept small: the first run compiles a handful of forms with FFCx (cached on disk afterwards);
+every problem here has a few hundred to a few thousand DOFs.
 """
 
 from __future__ import annotations
@@ -17,17 +17,17 @@ import pytest
 
 pytest.importorskip("dolfinx_solver")
 
-from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem  # noqa: E402
+from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, references  # noqa: E402
 from methods.fem_dolfinx import (  # noqa: E402
     ConvergenceError,
     FemDolfinx,
-    _GradedBdf,
+    GradedBdf,
     bdf_coefficients,
     dolfinx_reference,
     graded_times,
     q2_grid_evaluate,
-    time_steps,
 )
+from methods.schedule import time_steps  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -284,7 +284,7 @@ def test_same_newton_solution_as_fem_skfem(theta, startup):
     a, b = np.argsort(ours.points[0]), np.argsort(theirs.points[0])
     # Newton updates below 1e-10 in both: the converged iterates agree far below that
     assert np.max(np.abs(ours.values[:, a] - theirs.values[:, b])) < 1e-10
-    assert ours.counters["newton_iterations"] == theirs.counters["newton_iterations"]  # the same iterates
+    assert ours.counters["nonlinear_iterations"] == theirs.counters["nonlinear_iterations"]  # the same iterates
 
 
 # -- temperature-dependent conductivity ------------------------------------------------------------
@@ -306,7 +306,7 @@ def test_newton_converges_to_the_closed_form_steady_state():
     assert np.max(np.abs(sol.evaluate(x, 3.0) - steady)) < 1e-4
     c = sol.counters
     # Newton converges quadratically: a few iterations per step, at least one
-    assert c["steps"] <= c["newton_iterations"] <= 6 * c["steps"]
+    assert c["steps"] <= c["nonlinear_iterations"] <= 6 * c["steps"]
 
 
 @pytest.mark.parametrize("case", ["a", "b", "c"])
@@ -322,7 +322,7 @@ def test_paper_nonlinear_cases_reach_the_closed_form_steady_state(case):
     steady = problem.info["steady"](sol.points)
     # the issue's check: P1 at 161 nodes within 1e-4 of the closed form (O(h^2) ~ 4e-5 at worst)
     assert np.max(np.abs(sol.at(10.0) - steady)) < 1e-4
-    assert sol.counters["newton_iterations"] >= sol.counters["steps"]  # every step ran (and converged) Newton
+    assert sol.counters["nonlinear_iterations"] >= sol.counters["steps"]  # every step ran (and converged) Newton
 
 
 def test_newton_step_that_does_not_converge_raises():
@@ -338,7 +338,7 @@ def test_linear_problem_through_newton_equals_the_linear_path():
     b = run(nonlin, 9, degree=2, theta=0.5, dt=0.002)
     # Newton on a linear residual: one step to the LU solution, then the update is ~1e-16
     assert np.max(np.abs(a.values - b.values)) < 1e-10
-    assert b.counters["newton_iterations"] <= 2 * b.counters["steps"]
+    assert b.counters["nonlinear_iterations"] <= 2 * b.counters["steps"]
 
 
 # -- MPI ---------------------------------------------------------------------------------------------
@@ -365,7 +365,7 @@ def mpi_cases() -> list[dict]:
         x = sample_points(problem.domain, 6)
         t = problem.output_times[-1]
         out.append({"probe": sol.evaluate(x, t).tolist(), "points": sol.points.tolist(), "values": sol.values.tolist(),
-                    "newton_iterations": sol.counters["newton_iterations"]})
+                    "nonlinear_iterations": sol.counters["nonlinear_iterations"]})
     return out
 
 
@@ -389,7 +389,7 @@ def test_two_processes_give_the_serial_values():
         spts, svals = np.array(s["points"]), np.array(s["values"])
         assert pts.shape == spts.shape  # owned DOFs gathered, no ghost twice
         assert np.max(np.abs(vals[:, key(pts)] - svals[:, key(spts)])) < 1e-10
-        assert p["newton_iterations"] == s["newton_iterations"]  # Newton takes the same path
+        assert p["nonlinear_iterations"] == s["nonlinear_iterations"]  # Newton takes the same path
 
 
 # -- DOLFINx as the reference ------------------------------------------------------------------------
@@ -407,6 +407,7 @@ def test_q2_grid_evaluation_is_the_p2_interpolant():
 @pytest.mark.parametrize("dim, resolution, samples", [(1, 41, 501), (2, 17, 40)])
 def test_dolfinx_reference_estimates_its_error_and_caches(tmp_path, monkeypatch, dim, resolution, samples):
     monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+    references.clear()  # nothing from earlier tests in memory
     problem = sine_problem(dim)
     ref = dolfinx_reference(problem, resolution=resolution, dt=1e-3)
     x = sample_points(problem.domain, samples)
@@ -416,11 +417,9 @@ def test_dolfinx_reference_estimates_its_error_and_caches(tmp_path, monkeypatch,
     # and is not a wild overestimate: P2 + CN make the finer run 4-8 times more accurate
     assert ref.estimated_error < 20 * true_err
     assert ref.resolution == resolution and ref.dt == 1e-3 and "DOLFINx P2" in ref.description
-    files = list((tmp_path / "dolfinx-reference").glob("*.npz"))
+    files = list((tmp_path / "dolfinx").glob("*.npz"))
     assert len(files) == 1  # written once, to the cache directory
-    from methods import fem_dolfinx
-
-    fem_dolfinx._reference_memory.clear()
+    references.clear()
     again = dolfinx_reference(problem, resolution=resolution, dt=1e-3)
     assert np.array_equal(again(x, 0.1), ref(x, 0.1))  # read back from disk, bit for bit
 
@@ -463,10 +462,10 @@ def test_graded_bdf_reaches_its_order_in_time(order):
     errs = []
     ratios = [0.05, 0.025]
     for ratio in ratios:
-        s = _GradedBdf()
+        s = GradedBdf()
         s.setup(problem, 161, order=order, degree=2)
         values, counters = s.solve_at(graded_times(problem.output_times, ratio, 1e-6))
-        assert counters["newton_iterations"] >= counters["steps"]  # a Newton solve in every step
+        assert counters["nonlinear_iterations"] >= counters["steps"]  # a Newton solve in every step
         errs.append(np.max(np.abs(values[-1] - problem.exact(s.x_local[:, : s.n_owned], 0.1))))
     rate = np.log(errs[0] / errs[1]) / np.log(ratios[0] / ratios[1])
     # BDF_q is of order q in the step; the constant depends on the step ratio e^r too, which costs
@@ -476,13 +475,13 @@ def test_graded_bdf_reaches_its_order_in_time(order):
 
 def test_nonlinear_reference_is_fast_accurate_and_agrees_with_mol(tmp_path, monkeypatch):
     from comparison import get_problem, get_reference
-    from methods import fem_dolfinx
 
     try:
         problem = get_problem("nonlinear-1d-a")
     except Exception as exc:
         pytest.skip(f"cases.nonlinear not available: {exc}")
     monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+    references.clear()  # nothing from earlier tests in memory
     ref = dolfinx_reference(problem)  # the defaults: 801 points, graded BDF4, every other step in the check run
     assert ref.stepping == "graded" and "graded dt" in ref.description and "801 nodes" in ref.description
     assert ref.estimated_error < 1e-6  # the target: 100 times below the errors of the methods it judges
@@ -497,7 +496,7 @@ def test_nonlinear_reference_is_fast_accurate_and_agrees_with_mol(tmp_path, monk
     steady = problem.info["steady"](x)
     # t = 2 is steady to ~exp(-2 pi^2 k_min) ~ 1e-6 (k >= 0.3), and the reference is 1e-7 accurate
     assert np.max(np.abs(ref(x, 2.0) - steady)) < 1e-5
-    fem_dolfinx._reference_memory.clear()
+    references.clear()
     again = dolfinx_reference(problem)
     assert again is not ref and np.array_equal(again.tables, ref.tables)  # read back from the disk cache
     assert again.description == ref.description  # the settings are part of the key, not lost on reload

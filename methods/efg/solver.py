@@ -1,21 +1,7 @@
-"""Element-free Galerkin (EFG): moving least squares on nodes, Galerkin on background cells.
+"""The solver ``efg``: element-free Galerkin for transient heat conduction.
 
-Belytschko, Lu & Gu, "Element-free Galerkin methods", IJNME 37 (1994) 229-256, as used for
-heat conduction by Singh ("Meshless EFG method in transient heat conduction problems",
-IJHMT 2007 and related papers); method-spec section 3.5.
-
-The pieces, each a pure array function:
-
-* :func:`weight_function` -- cubic spline (spec), quartic spline, Gaussian, and ``dw/dr``;
-* :func:`mls_shape_functions` -- MLS shape functions ``phi_I(x)`` and their gradients for a
-  batch of points, with neighbour lists from :class:`scipy.spatial.cKDTree` and the
-  stacked ``m x m`` moment matrices solved in one :func:`numpy.linalg.solve`;
-* :func:`gauss_cells` -- tensor Gauss-Legendre points on the background cells;
-* :func:`assemble_cells` -- ``sum_q w_q L_I(x_q) R_J(x_q)`` summed cell by cell into a
-  sparse matrix (capacity, conductivity, Newton's ``dk/dT`` term);
-* :func:`vci_correction` -- variationally consistent correction of the test gradients.
-
-The solver :class:`EFGSolver` (``"efg"``) composes them: weak form
+:class:`EFGSolver` composes the MLS shape functions (:mod:`.mls`), the Gauss cells
+(:mod:`.quadrature`) and the cell-by-cell assembly (:mod:`.assembly`): weak form
 ``int rho c T' v + int k grad T . grad v = int s v + int_{Gamma_q} q v``, essential
 conditions by Lagrange multipliers (default) or by penalty, theta-scheme in time.
 
@@ -48,427 +34,26 @@ from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
 
-from .schedule import time_steps
+from ..schedule import time_steps
+from .assembly import CellPattern, SparseSum, assemble_cells, cell_blocks, sum_sparse
+from .mls import BASES, SUPPORTS, WEIGHTS, hat_functions, mls_shape_functions, pad_neighbours, query_neighbours, shape_matrix
+from .quadrature import gauss_cells, gauss_grid, vci_correction
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 
 #: Evaluation points per batch: bounds the memory of the padded (n, K, m) arrays.
 CHUNK = 8192
-#: Shape parameter of the Gaussian weight, ``alpha`` in Belytschko-Lu-Gu (1994).
-GAUSSIAN_ALPHA = 0.4
-
-WEIGHTS = ("cubic", "quartic", "gaussian")
-SUPPORTS = ("rectangular", "circular")
-BASES = ("linear", "quadratic")
 
 
 def _lu(A: sp.spmatrix) -> Any:
     """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: on the plate's MLS
     systems (about 47 non-zeros per row, with the boundary multipliers) it fills about as much
-    as SuperLU's default COLAMD but factorises 2-3 times and solves about 10 % faster
-    (81 x 81: 0.2 s and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: 27 against 37 ms)."""
+    as SuperLU's default COLAMD but factorises and solves faster (``benchmarks/bench_efg.py``
+    measures both orderings)."""
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
 
 
-# --------------------------------------------------------------------------------------
-# Weight functions
-# --------------------------------------------------------------------------------------
-def weight_function(r: FloatArray, kind: str = "cubic") -> tuple[FloatArray, FloatArray]:
-    """MLS weight ``w(r)`` and ``dw/dr`` of the normalised distance ``r = |x - x_I| / d_mI``.
-
-    cubic spline (method-spec 3.5; Belytschko, Lu & Gu 1994, eq. 33)::
-
-        w = 2/3 - 4 r^2 + 4 r^3                 r <= 1/2
-        w = 4/3 - 4 r + 4 r^2 - 4/3 r^3         1/2 < r <= 1
-
-    quartic spline: ``w = 1 - 6 r^2 + 8 r^3 - 3 r^4`` for ``r <= 1``.
-
-    Gaussian (Belytschko, Lu & Gu 1994, eq. 31, ``alpha = 0.4``)::
-
-        w = (exp(-(r/alpha)^2) - exp(-(1/alpha)^2)) / (1 - exp(-(1/alpha)^2))
-
-    All vanish for ``r > 1``.
-    """
-    r = np.asarray(r, dtype=float)
-    inside = r <= 1.0
-    if kind == "cubic":
-        near = r <= 0.5
-        w = np.where(near, 2 / 3 + r * r * (-4 + 4 * r), 4 / 3 + r * (-4 + r * (4 - 4 / 3 * r)))
-        dw = np.where(near, r * (-8 + 12 * r), -4 + r * (8 - 4 * r))
-    elif kind == "quartic":
-        w = 1 + r * r * (-6 + r * (8 - 3 * r))
-        dw = r * (-12 + r * (24 - 12 * r))
-    elif kind == "gaussian":
-        a = GAUSSIAN_ALPHA
-        e1 = np.exp(-((1 / a) ** 2))
-        e = np.exp(-((r / a) ** 2))
-        w = (e - e1) / (1 - e1)
-        dw = -2 * r / a**2 * e / (1 - e1)
-    else:
-        raise ValueError(f"unknown MLS weight {kind!r}; choose one of {', '.join(WEIGHTS)}")
-    return np.where(inside, w, 0.0), np.where(inside, dw, 0.0)
-
-
-# --------------------------------------------------------------------------------------
-# Polynomial basis
-# --------------------------------------------------------------------------------------
-def basis_exponents(dim: int, basis: str = "linear") -> IntArray:
-    """Exponents of the monomials of the complete linear or quadratic basis, shape ``(m, dim)``.
-
-    Linear: ``p = [1, x, y]``; quadratic: ``p = [1, x, y, x^2, xy, y^2]`` (2D).
-    """
-    if basis not in BASES:
-        raise ValueError(f"unknown MLS basis {basis!r}; choose one of {', '.join(BASES)}")
-    degree = 1 if basis == "linear" else 2
-    exps = [e for total in range(degree + 1) for e in _exponents_of_degree(dim, total)]
-    return np.array(exps, dtype=np.intp).reshape(-1, dim)
-
-
-def _exponents_of_degree(dim: int, total: int) -> list[tuple[int, ...]]:
-    if dim == 1:
-        return [(total,)]
-    return [(first, *rest) for first in range(total, -1, -1) for rest in _exponents_of_degree(dim - 1, total - first)]
-
-
-def monomials(xi: FloatArray, exponents: IntArray) -> FloatArray:
-    """``p(xi)`` for points ``xi`` of shape ``(..., dim)``; returns ``(..., m)``."""
-    powers = [[np.ones(xi.shape[:-1])] for _ in range(xi.shape[-1])]
-    for d, pw in enumerate(powers):  # xi_d^e by repeated multiplication, e <= degree
-        for _ in range(int(exponents[:, d].max())):
-            pw.append(pw[-1] * xi[..., d])
-    return np.stack([np.prod([powers[d][e] for d, e in enumerate(row)], axis=0) for row in exponents], axis=-1)
-
-
-# --------------------------------------------------------------------------------------
-# MLS shape functions
-# --------------------------------------------------------------------------------------
-def mls_shape_functions(
-    x: npt.ArrayLike,
-    nodes: FloatArray,
-    support: float | FloatArray,
-    *,
-    basis: str = "linear",
-    weight: str = "cubic",
-    shape: str = "rectangular",
-    tree: cKDTree | None = None,
-    gradient: bool = True,
-    neighbours: tuple[IntArray, npt.NDArray[np.bool_]] | None = None,
-) -> tuple[IntArray, npt.NDArray[np.bool_], FloatArray, FloatArray | None]:
-    r"""MLS shape functions and gradients at points ``x`` (Belytschko, Lu & Gu 1994).
-
-    .. math::
-
-        \phi_I(x) = p^T(x) A^{-1}(x) B_I(x),\quad A = \sum_I w_I(x) p(x_I) p^T(x_I),\quad
-        B_I = w_I(x) p(x_I),
-
-        \partial_k\phi_I = p^T A^{-1}\partial_k B_I + (\partial_k p^T - p^T A^{-1}\partial_k A) A^{-1} B_I .
-
-    The basis is shifted and scaled, ``p((x_I - \bar x)/s)`` with ``\bar x`` the evaluation
-    point held fixed while differentiating (MLS is invariant under this shift), so that
-    ``p(x) = e_0`` and ``\partial_k p(x) = e_{1+k}/s``: well-conditioned ``A`` at any scale.
-
-    Weights: ``w_I = w(|x - x_I|/d_I)`` (circular) or ``w(|x - x_I|/d_I) w(|y - y_I|/d_I)``
-    (rectangular, tensor product), :func:`weight_function`.
-
-    Parameters
-    ----------
-    x
-        Evaluation points, shape ``(dim, n)``.
-    nodes
-        Node coordinates, shape ``(dim, N)``.
-    support
-        ``d_mI``, a number or one per node, shape ``(N,)``.
-    tree
-        A ``cKDTree`` of ``nodes.T`` (built when not given).
-    neighbours
-        Candidate lists ``(idx (n, K), in_list (n, K))`` instead of the tree query (the
-        nodes of a whole background cell, say); candidates outside a support get ``w = 0``.
-
-    Returns
-    -------
-    idx, valid, phi, dphi
-        Neighbour indices ``(n, K)``; ``valid`` where ``x`` lies in the support of the
-        node (``w_I(x) > 0``; padding entries point at node 0 and are not valid);
-        ``phi`` ``(n, K)`` and ``dphi`` ``(dim, n, K)`` (None without ``gradient``), zero
-        where not valid.
-    """
-    x = np.asarray(x, dtype=float)
-    nodes = np.asarray(nodes, dtype=float)
-    dim, n = x.shape
-    n_nodes = nodes.shape[1]
-    support = np.broadcast_to(np.asarray(support, dtype=float), (n_nodes,))
-    if shape not in SUPPORTS:
-        raise ValueError(f"unknown support shape {shape!r}; choose one of {', '.join(SUPPORTS)}")
-    tree = cKDTree(nodes.T) if tree is None else tree
-    exps = basis_exponents(dim, basis)
-    m = exps.shape[0]
-    norm = np.inf if shape == "rectangular" else 2.0
-    radius = float(support.max())
-    scale = float(support.mean())
-
-    if neighbours is None:
-        idx, valid = query_neighbours(tree, x, radius, norm)
-    else:
-        idx, valid = neighbours
-    K = idx.shape[1]
-
-    d = support[idx]  # (n, K)
-    diff = x.T[:, None, :] - nodes.T[idx]  # (n, K, dim): x - x_I
-    if shape == "circular":
-        dist = np.sqrt(np.sum(diff**2, axis=-1))
-        w, dwdr = weight_function(dist / d, weight)
-        dw = None
-        if gradient:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                unit = np.where(dist[..., None] > 0, diff / dist[..., None], 0.0)
-            dw = np.moveaxis(dwdr[..., None] * unit / d[..., None], -1, 0)  # (dim, n, K)
-    else:
-        wa, dwa = weight_function(np.abs(diff) / d[..., None], weight)  # (n, K, dim)
-        w = np.prod(wa, axis=-1)
-        dw = None
-        if gradient:
-            dw = np.empty((dim, n, K))
-            for k in range(dim):  # loop over space dimensions, not points
-                others = np.prod(np.delete(wa, k, axis=-1), axis=-1) if dim > 1 else 1.0
-                dw[k] = dwa[..., k] * np.sign(diff[..., k]) / d * others
-    valid = valid & (w > 0)
-    w = np.where(valid, w, 0.0)
-    P = monomials(-diff / scale, exps)  # p((x_I - x)/s), (n, K, m)
-    A = np.einsum("nk,nki,nkj->nij", w, P, P)
-    e0 = np.zeros((n, m, 1))
-    e0[:, 0, 0] = 1.0
-    try:
-        gamma = np.linalg.solve(A, e0)[..., 0]  # A^{-1} p(x), (n, m)
-    except np.linalg.LinAlgError:
-        raise ValueError(
-            "MLS moment matrix is singular at some point: too few nodes in its support "
-            f"(basis={basis!r} needs {m}); increase d_max"
-        ) from None
-    PB = np.einsum("nkm,nm->nk", P, gamma)  # p_I^T gamma
-    phi = w * PB
-    if not gradient:
-        return idx, valid, phi, None
-    dw = np.where(valid, dw, 0.0)
-    # d gamma_k = A^{-1} (d_k p - d_k A gamma), with d_k p(x) = e_{1+k} / s
-    rhs = -np.einsum("dnk,nki,nk->ndi", dw, P, PB)  # -(d_k A) gamma, (n, dim, m)
-    for k in range(dim):
-        rhs[:, k, 1 + k] += 1.0 / scale
-    dgamma = np.linalg.solve(A, np.swapaxes(rhs, 1, 2))  # (n, m, dim)
-    dphi = dw * PB[None] + np.einsum("nk,nkm,nmd->dnk", w, P, dgamma)
-    return idx, valid, phi, dphi
-
-
-def query_neighbours(
-    tree: cKDTree, x: FloatArray, radius: float, norm: float
-) -> tuple[IntArray, npt.NDArray[np.bool_]]:
-    """Padded neighbour lists: nodes within ``radius`` (``norm``: inf for boxes, 2 for balls)
-    of each point of ``x`` (shape ``(dim, n)``); returns ``(idx (n, K), in_list (n, K))``."""
-    counts = tree.query_ball_point(x.T, r=radius, p=norm, return_length=True)
-    K = int(np.max(counts)) if counts.size else 0
-    if K == 0:
-        raise ValueError("MLS: a point has no node within its support (d_max too small?)")
-    _, idx = tree.query(x.T, k=list(range(1, K + 1)), p=norm, distance_upper_bound=radius * (1 + 1e-12))
-    in_list = idx < tree.n
-    return np.where(in_list, idx, 0), in_list
-
-
-def shape_matrix(idx: IntArray, valid: npt.NDArray[np.bool_], values: FloatArray, n_nodes: int) -> sp.csr_matrix:
-    """Sparse ``(n_points, n_nodes)`` matrix of shape-function values ``phi_J(x_q)``."""
-    n, K = idx.shape
-    rows = np.broadcast_to(np.arange(n)[:, None], (n, K))
-    return sp.csr_matrix((values[valid], (rows[valid], idx[valid])), shape=(n, n_nodes))
-
-
-# --------------------------------------------------------------------------------------
-# Quadrature and assembly
-# --------------------------------------------------------------------------------------
-def gauss_cells(axes: list[FloatArray], order: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Tensor Gauss-Legendre points on the cells of the grid ``axes``, cell by cell.
-
-    ``axes`` holds the cell boundaries per axis; ``order`` points per axis and cell (exact
-    for polynomials of degree ``2 order - 1`` on each cell).
-
-    Returns
-    -------
-    points, weights, centres, halves
-        ``(dim, n_cells, n_q)``, ``(n_cells, n_q)``, and the cell centres and half widths
-        ``(dim, n_cells)``.
-    """
-    g, gw = np.polynomial.legendre.leggauss(order)
-    axes = [np.asarray(a, dtype=float) for a in axes]
-    mids = [(a[1:] + a[:-1]) / 2 for a in axes]
-    halves = [(a[1:] - a[:-1]) / 2 for a in axes]
-    cell = [c.ravel() for c in np.meshgrid(*[np.arange(m.size) for m in mids], indexing="ij")]
-    ref = [r.ravel() for r in np.meshgrid(*[np.arange(order)] * len(axes), indexing="ij")]
-    centres = np.stack([m[c] for m, c in zip(mids, cell)])
-    half = np.stack([h[c] for h, c in zip(halves, cell)])
-    points = centres[:, :, None] + half[:, :, None] * np.stack([g[r] for r in ref])[:, None, :]
-    weights = np.prod(half, axis=0)[:, None] * np.prod([gw[r] for r in ref], axis=0)[None, :]
-    return points, weights, centres, half
-
-
-def gauss_grid(axes: list[FloatArray], order: int) -> tuple[FloatArray, FloatArray]:
-    """All Gauss points and weights of :func:`gauss_cells` as ``(dim, n)`` and ``(n,)``;
-    with no axes (a point in 0D) one point of weight 1."""
-    if not axes:
-        return np.zeros((0, 1)), np.ones(1)
-    points, weights, _, _ = gauss_cells(axes, order)
-    return points.reshape(points.shape[0], -1), weights.ravel()
-
-
-def cell_blocks(left: FloatArray, right: FloatArray, weights: FloatArray) -> FloatArray:
-    """Element blocks ``B_c,ij = sum_q w_cq sum_d L_d,cqi R_d,cqj``, shape ``(n_cells, K, K)``."""
-    blocks = np.zeros((left.shape[1], left.shape[3], right.shape[3]))
-    for d in range(left.shape[0]):  # loop over components (space dimensions)
-        blocks += np.matmul(np.swapaxes(left[d] * weights[..., None], 1, 2), right[d])
-    return blocks
-
-
-class CellPattern:
-    """The sparsity of all node pairs that share a background cell, for fast reassembly.
-
-    ``matrix(assemble(blocks))`` equals :func:`assemble_cells` on the same batches, without
-    building a COO matrix each time (the nonlinear iterations reassemble per iteration).
-    """
-
-    def __init__(self, cells: list[tuple[IntArray, npt.NDArray[np.bool_]]], n_nodes: int) -> None:
-        self.n = n_nodes
-        self.pairs, keys = [], []
-        for idx_c, in_cell in cells:
-            pair = in_cell[:, :, None] & in_cell[:, None, :]
-            rows = np.broadcast_to(idx_c[:, :, None], pair.shape)[pair].astype(np.int64)
-            cols = np.broadcast_to(idx_c[:, None, :], pair.shape)[pair]
-            self.pairs.append(pair)
-            keys.append(rows * n_nodes + cols)
-        unique = np.unique(np.concatenate(keys))
-        self.positions = [np.searchsorted(unique, k) for k in keys]
-        self.indices = (unique % n_nodes).astype(np.int32)
-        self.indptr = np.searchsorted(unique // n_nodes, np.arange(n_nodes + 1)).astype(np.int32)
-        self.nnz = unique.size
-
-    def assemble(self, blocks: list[FloatArray]) -> FloatArray:
-        """The CSR data of ``sum_cells blocks`` (one ``(n_c, K, K)`` array per batch)."""
-        data = np.zeros(self.nnz)
-        for pos, pair, b in zip(self.positions, self.pairs, blocks):
-            data += np.bincount(pos, weights=b[pair], minlength=self.nnz)
-        return data
-
-    def matrix(self, data: FloatArray) -> sp.csr_matrix:
-        """The CSR matrix with this pattern and ``data``."""
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
-
-
-def assemble_cells(
-    idx: IntArray,
-    in_cell: npt.NDArray[np.bool_],
-    left: FloatArray,
-    right: FloatArray,
-    weights: FloatArray,
-    n_nodes: int,
-) -> sp.csr_matrix:
-    r"""Sparse ``S_IJ = sum_cells sum_q w_q sum_c L_c,I(x_q) R_c,J(x_q)``, cell by cell.
-
-    ``idx`` ``(n_cells, K)`` lists the nodes whose support meets each cell (``in_cell``
-    marks the real entries), ``left`` and ``right`` ``(c, n_cells, n_q, K)`` the functions
-    at the cell's Gauss points, ``weights`` ``(n_cells, n_q)``. ``L = R = phi`` gives the
-    capacity matrix ``int rho c phi_I phi_J``, ``L = R = grad phi`` (``c = dim``) the
-    conductivity matrix ``int k grad phi_I . grad phi_J``. The ``K x K`` block of a cell
-    is summed over its Gauss points before the sparse assembly (one COO entry per cell
-    and pair, not per Gauss point).
-    """
-    blocks = cell_blocks(left, right, weights)
-    pair = in_cell[:, :, None] & in_cell[:, None, :]
-    rows = np.broadcast_to(idx[:, :, None], blocks.shape)[pair]
-    cols = np.broadcast_to(idx[:, None, :], blocks.shape)[pair]
-    return sp.csr_matrix((blocks[pair], (rows, cols)), shape=(n_nodes, n_nodes))
-
-
-def vci_correction(domain: FloatArray, volume: FloatArray, boundary: FloatArray) -> FloatArray:
-    r"""Linear variationally consistent integration (Chen, Hillman & Rueter, IJNME 95 (2013) 387).
-
-    The corrected test gradients ``grad phi_I + xi_I`` on the support of ``phi_I`` satisfy
-    the divergence theorem in the quadrature actually used,
-
-    .. math::  \sum_q w_q (\nabla\phi_I + \xi_I)(x_q) = \sum_b w_b \phi_I(x_b) n(x_b),
-               \qquad \xi_I = \frac{\sum_b w_b\phi_I n - \sum_q w_q\nabla\phi_I}{\sum_{q\in I} w_q},
-
-    which is what a linear field needs to be reproduced exactly (the linear patch test).
-
-    Parameters
-    ----------
-    domain
-        ``sum_q w_q grad phi_I(x_q)``, shape ``(dim, N)``.
-    volume
-        ``sum_{q in supp I} w_q``, shape ``(N,)``.
-    boundary
-        ``sum_b w_b phi_I(x_b) n(x_b)``, shape ``(N, dim)`` or ``(dim, N)``.
-
-    Returns ``xi``, shape ``(dim, N)``.
-    """
-    boundary = boundary if boundary.shape == domain.shape else boundary.T
-    return (boundary - domain) / np.where(volume > 0, volume, 1.0)
-
-
-def sum_sparse(parts: list[sp.spmatrix], shape: tuple[int, int], stack: bool = False) -> sp.csr_matrix:
-    """Sum (or, with ``stack``, stack row-wise) sparse matrices through one COO conversion."""
-    if stack:
-        return sp.vstack(parts, format="csr") if parts else sp.csr_matrix(shape)
-    coos = [p.tocoo() for p in parts]
-    if not coos:
-        return sp.csr_matrix(shape)
-    data = np.concatenate([c.data for c in coos])
-    rows = np.concatenate([c.row for c in coos])
-    cols = np.concatenate([c.col for c in coos])
-    return sp.csr_matrix((data, (rows, cols)), shape=shape)
-
-
-class SparseSum:
-    """A running sum of sparse matrices that merges its pending COO parts once they hold
-    ``limit`` entries, so the memory stays near the result's, not the sum of all parts."""
-
-    def __init__(self, shape: tuple[int, int], limit: int = 1 << 22) -> None:
-        self.shape, self.limit = shape, limit
-        self.parts: list[sp.spmatrix] = []
-        self.pending = 0
-
-    def add(self, part: sp.spmatrix) -> None:
-        self.parts.append(part)
-        self.pending += part.nnz
-        if self.pending > self.limit:
-            self.parts = [sum_sparse(self.parts, self.shape)]
-            self.pending = 0
-
-    def total(self) -> sp.csr_matrix:
-        return sum_sparse(self.parts, self.shape)
-
-
-def _pad_neighbours(parts: tuple, K: int) -> tuple:
-    """Pad ``(idx, valid, phi, dphi)`` of one batch to ``K`` neighbours per point."""
-    idx, valid, phi, dphi = parts
-    extra = K - idx.shape[1]
-    if extra == 0:
-        return parts
-    pad2 = ((0, 0), (0, extra))
-    return (
-        np.pad(idx, pad2),
-        np.pad(valid, pad2),
-        np.pad(phi, pad2),
-        None if dphi is None else np.pad(dphi, ((0, 0), (0, 0), (0, extra))),
-    )
-
-
-def hat_functions(s: FloatArray, knots: FloatArray) -> sp.csr_matrix:
-    """Piecewise-linear hat functions on sorted ``knots`` at points ``s``: ``(len(s), len(knots))``."""
-    j = np.clip(np.searchsorted(knots, s, side="right") - 1, 0, knots.size - 2)
-    t = (s - knots[j]) / (knots[j + 1] - knots[j])
-    rows = np.concatenate([np.arange(s.size)] * 2)
-    return sp.csr_matrix((np.concatenate([1 - t, t]), (rows, np.concatenate([j, j + 1]))), shape=(s.size, knots.size))
-
-
-# --------------------------------------------------------------------------------------
-# The solver
-# --------------------------------------------------------------------------------------
 @register_solver
 class EFGSolver(Solver):
     """Element-free Galerkin: MLS shape functions, Gauss quadrature on background cells.
@@ -514,6 +99,11 @@ class EFGSolver(Solver):
         Per step for ``k(T)``: stop when ``max|delta a| <= tol * max(1, max|a|)``.
     distribution, gamma, seed
         Regular nodes, or the irregular set of method-spec 4.1.
+
+    Counters (:data:`comparison.records.COUNTERS`): ``steps``, ``dofs`` (the nodes), ``nnz`` (of
+    the capacity matrix), ``factorizations`` and, for k(T), ``nonlinear_iterations`` (summed over
+    the steps) and ``nonlinear_solver``; besides them ``nodes``, ``multipliers``,
+    ``quadrature_points`` and ``neighbours_max``.
     """
 
     name = "efg"
@@ -563,7 +153,7 @@ class EFGSolver(Solver):
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
         p = self.bind(params)
         self._check(p, problem, resolution)
-        self.p, self.problem = p, problem
+        self.problem = problem
         dom = problem.domain
         self.dim = problem.dim
         shape = dom.grid_shape(resolution)
@@ -687,19 +277,24 @@ class EFGSolver(Solver):
             raise ParameterError(f"efg: {exc}") from None
         return np.asarray(ps.x, dtype=float)
 
+    def _mls_options(self) -> dict[str, Any]:
+        """The keywords of :func:`mls_shape_functions` for this node set."""
+        p = self.params
+        return dict(basis=p["basis"], weight=p["weight"], shape=p["support"], tree=self.tree)
+
     def shape(
         self, x: FloatArray, gradient: bool = True
     ) -> tuple[IntArray, npt.NDArray[np.bool_], FloatArray, FloatArray | None]:
         """MLS shape functions of this node set at points ``x`` (batched; see
         :func:`mls_shape_functions` for the returned ``idx, valid, phi, dphi``)."""
         x = np.asarray(x, dtype=float).reshape(self.dim, -1)
-        kw = dict(basis=self.p["basis"], weight=self.p["weight"], shape=self.p["support"], tree=self.tree)
+        kw = self._mls_options()
         parts = [
             mls_shape_functions(x[:, s : s + CHUNK], self.nodes, self.d_support, gradient=gradient, **kw)
             for s in range(0, max(x.shape[1], 1), CHUNK)  # batches of points, each vectorised
         ]
         K = max(part[0].shape[1] for part in parts)
-        parts = [_pad_neighbours(q, K) for q in parts]
+        parts = [pad_neighbours(q, K) for q in parts]
         idx, valid, phi = (np.concatenate([q[i] for q in parts], axis=0) for i in range(3))
         dphi = np.concatenate([q[3] for q in parts], axis=1) if gradient else None
         return idx, valid, phi, dphi
@@ -714,10 +309,10 @@ class EFGSolver(Solver):
         """
         points, weights, centres, halves = self._cells
         dim, n_cells, nq = points.shape
-        norm = np.inf if self.p["support"] == "rectangular" else 2.0
+        norm = np.inf if self.params["support"] == "rectangular" else 2.0
         reach = float(np.max(halves)) if norm == np.inf else float(np.max(np.linalg.norm(halves, axis=0)))
         step = cells_per_batch or max(1, (8 * CHUNK) // nq)
-        kw = dict(basis=self.p["basis"], weight=self.p["weight"], shape=self.p["support"], tree=self.tree)
+        kw = self._mls_options()
         for s in range(0, n_cells, step):  # batches of cells, each vectorised
             sl = slice(s, s + step)
             # nodes within the support radius of some point of the cell (those exactly at
@@ -739,7 +334,7 @@ class EFGSolver(Solver):
         points, weights, _, _ = self._cells
         parts = [(b[3], b[4], b[5], b[6]) for b in self._cell_batches()]
         K = max(q[0].shape[1] for q in parts)
-        parts = [_pad_neighbours(q, K) for q in parts]
+        parts = [pad_neighbours(q, K) for q in parts]
         idx, valid, phi = (np.concatenate([q[i] for q in parts], axis=0) for i in range(3))
         dphi = np.concatenate([q[3] for q in parts], axis=1)
         return points.reshape(points.shape[0], -1), weights.ravel(), idx, valid, phi, dphi
@@ -909,8 +504,8 @@ class EFGSolver(Solver):
         """Penalty ``A + beta C^T C``, or the saddle point ``[[A, s C^T], [s C, 0]]`` (rows
         scaled by ``s = max|A_ij|``); returns the matrix and ``beta`` or ``s``."""
         C = self.C
-        if self.p["bc"] == "penalty":
-            beta = self.p["penalty"] * self._kmax
+        if self.params["bc"] == "penalty":
+            beta = self.params["penalty"] * self._kmax
             return (A + beta * (C.T @ C)).tocsc(), beta
         A = A.tocoo()
         Cc = C.tocoo()
@@ -922,7 +517,7 @@ class EFGSolver(Solver):
         return sp.csc_matrix((data, (rows, cols)), shape=(n + m, n + m)), scale
 
     def _rhs(self, b: FloatArray, g: FloatArray, factor: float) -> FloatArray:
-        if self.p["bc"] == "penalty":
+        if self.params["bc"] == "penalty":
             return b + factor * (self.C.T @ g)
         return np.concatenate([b, factor * g])
 
@@ -932,7 +527,7 @@ class EFGSolver(Solver):
 
     # -- time marching -----------------------------------------------------------------
     def solve(self) -> Solution:
-        problem, p = self.problem, self.p
+        problem, p = self.problem, self.params
         T0 = problem.initial_values(self.nodes)
         a = _lu(self.Phi_nodes).solve(T0)  # u^h(x_I) = T0(x_I)
         K0 = self._conductivity(a)
@@ -954,9 +549,9 @@ class EFGSolver(Solver):
                 out.append(a.copy())
         coeffs = np.array(out)
         values = (self.Phi_nodes @ coeffs.T).T
-        counters = dict(self.counters, steps=steps, factorizations=len(self._factors))
+        counters: dict[str, Any] = dict(self.counters, steps=steps, factorizations=len(self._factors))
         if not problem.is_linear:
-            counters[f"{p['nonlinear_solver']}_iterations"] = iterations
+            counters.update(nonlinear_iterations=iterations, nonlinear_solver=p["nonlinear_solver"])
         return Solution(
             points=self.nodes,
             times=np.array(problem.output_times),
@@ -986,7 +581,7 @@ class EFGSolver(Solver):
 
     def _linear_step(self, a: FloatArray, dt: float, F_old: FloatArray, F_new: FloatArray, g: FloatArray) -> FloatArray:
         """``(M/dt + theta K) a' = (M/dt - (1-theta) K) a + theta F' + (1-theta) F``, ``C a' = g'``."""
-        theta = self.p["theta"]
+        theta = self.params["theta"]
         key = next((d for d in self._factors if abs(d - dt) <= 1e-10 * dt), dt)  # round-off: same dt
         if key not in self._factors:
             S, factor = self._system(self.M / dt + theta * self.K)
@@ -1001,16 +596,16 @@ class EFGSolver(Solver):
     def _nonlinear_step(
         self, a_old: FloatArray, dt: float, F_old: FloatArray, F_new: FloatArray, g: FloatArray, t: float
     ) -> tuple[FloatArray, int]:
-        theta, tol = self.p["theta"], self.p["nonlinear_tol"]
+        theta, tol = self.params["theta"], self.params["nonlinear_tol"]
         explicit = self.M @ a_old / dt + theta * F_new + (1 - theta) * F_old
         if theta < 1:
             explicit -= (1 - theta) * (self._conductivity(a_old) @ a_old)
         a = a_old.copy()
         change = np.inf
         pattern, M_dt = self._pattern, self._M_data / dt
-        for it in range(1, self.p["max_iterations"] + 1):
+        for it in range(1, self.params["max_iterations"] + 1):
             K = self._conductivity(a)
-            if self.p["nonlinear_solver"] == "picard":
+            if self.params["nonlinear_solver"] == "picard":
                 a_new = self._solve_system(pattern.matrix(M_dt + theta * K.data), explicit, g)
             else:
                 N = self._newton_term(a)
@@ -1022,26 +617,7 @@ class EFGSolver(Solver):
             if change <= tol * max(1.0, np.max(np.abs(a))):
                 return a, it
         raise RuntimeError(
-            f"efg: {self.p['nonlinear_solver']} did not converge at t={t:g} in {self.p['max_iterations']} "
+            f"efg: {self.params['nonlinear_solver']} did not converge at t={t:g} in {self.params['max_iterations']} "
             f"iterations (last update {change:.3e}, tolerance {tol:g}); reduce dt or raise max_iterations"
         )
 
-
-__all__ = [
-    "EFGSolver",
-    "CellPattern",
-    "assemble_cells",
-    "cell_blocks",
-    "basis_exponents",
-    "gauss_cells",
-    "gauss_grid",
-    "hat_functions",
-    "SparseSum",
-    "sum_sparse",
-    "vci_correction",
-    "mls_shape_functions",
-    "query_neighbours",
-    "monomials",
-    "shape_matrix",
-    "weight_function",
-]
