@@ -14,12 +14,7 @@ with the Kirchhoff transform :math:`F(T) = \\int_0^T k = T + \\tfrac\\beta2T^2 +
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-import tempfile
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -28,13 +23,14 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
 from comparison import Box, Dirichlet, Material, Neumann, Problem, register_problem, register_reference
+from comparison.references import cached
 
 FloatArray = npt.NDArray[np.float64]
 
 #: The paper's coefficient sets (Fig. 7 a, b, c).
 PAPER_COEFFICIENTS: dict[str, tuple[float, float]] = {"a": (-1.0, 0.3), "b": (1.0, 1.0), "c": (-2.0, 3.0)}
 
-#: Bump when the discretisation changes, so that stale disk caches are not reused.
+#: Bump when the discretisation changes, so that cached references are recomputed.
 MOL_VERSION = 1
 
 
@@ -274,57 +270,18 @@ class MolReference:
         return self._splines[i](np.clip(x[0], self.nodes[0], self.nodes[-1]))
 
 
-_memory: dict[str, MolReference] = {}
-
-
-def cache_dir() -> Path:
-    """``$HEATBENCH_CACHE`` or ``~/.cache/heatbench``."""
-    return Path(os.environ.get("HEATBENCH_CACHE") or Path.home() / ".cache" / "heatbench")
-
-
-def _cache_key(problem: Problem, n: int) -> str:
-    coeffs = problem.info.get("coefficients")
-    payload = {
-        "version": MOL_VERSION,
-        "name": problem.name,
-        "coefficients": dict(coeffs) if coeffs is not None else None,
-        "times": list(problem.output_times),
-        "n": int(n),
-        "domain": [problem.domain.lower, problem.domain.upper],
-    }
-    return hashlib.sha1(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
 @register_reference("mol")
 def mol_reference(problem: Problem, n: int = 2001, cache: bool = True) -> MolReference:
-    """The reference field of a 1D problem by :func:`mol_solve`, cached in memory and on disk.
+    """The reference field of a 1D problem by :func:`mol_solve` on ``n`` nodes.
 
-    The disk cache is an ``.npz`` under :func:`cache_dir`, keyed by the problem's name,
-    ``info["coefficients"]``, output times, domain and ``n``; a cache that cannot be written
-    is skipped silently.
+    It goes through :func:`comparison.references.cached` as ``"mol"``: kept in memory and as
+    ``.npz``, keyed by the problem's fingerprint (its material included) and ``n``;
+    ``cache=False`` computes it afresh and keeps nothing.
     """
-    key = _cache_key(problem, n)
-    if cache and key in _memory:
-        return _memory[key]
-    path = cache_dir() / f"mol-{key}.npz"
-    ref = None
-    if cache and path.is_file():
-        try:
-            with np.load(path) as data:
-                if np.array_equal(data["times"], np.asarray(problem.output_times)) and data["values"].shape[1] == n:
-                    ref = MolReference(problem, data["nodes"], data["times"], data["values"])
-        except (OSError, ValueError, KeyError):
-            ref = None
-    if ref is None:
-        ref = MolReference(problem, *mol_solve(problem, n))
-        if cache:
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as fh:
-                    np.savez(fh, nodes=ref.nodes, times=ref.times, values=ref.values)
-                os.replace(fh.name, path)
-            except OSError:
-                pass
-    if cache:
-        _memory[key] = ref
-    return ref
+    return cached(
+        "mol", str(MOL_VERSION), problem, {"n": int(n)},
+        lambda: MolReference(problem, *mol_solve(problem, n)),
+        to_arrays=lambda ref: {"nodes": ref.nodes, "times": ref.times, "values": ref.values},
+        from_arrays=lambda data: MolReference(problem, data["nodes"], data["times"], data["values"]),
+        use=cache,
+    )

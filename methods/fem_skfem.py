@@ -207,8 +207,9 @@ class FemSkfem(LagrangeFem):
     max_iterations : int
         Iterations allowed per step before :class:`ConvergenceError`.
 
-    Counters: ``steps``, ``dofs``, ``nnz`` (of the condensed system matrix), ``newton_iterations``
-    (nonlinear iterations summed over the steps, Newton or Picard), ``factorizations``, ``cells``.
+    Counters (:data:`comparison.records.COUNTERS`): ``steps``, ``dofs``, ``nnz`` (of the condensed
+    system matrix), ``factorizations``, ``nonlinear_iterations`` (Newton or Picard, summed over the
+    steps) and, for k(T), ``nonlinear_solver``; besides them ``cells``.
     """
 
     name = "fem-skfem"
@@ -358,14 +359,16 @@ class FemSkfem(LagrangeFem):
                 values[out] = T
         if problem.is_linear:
             self._nnz = max(s.nnz for s in self._steppers.values())
-        counters = {
+        counters: dict[str, Any] = {
             "steps": steps,
             "dofs": int(self.basis.N),
             "nnz": int(self._nnz),
-            "newton_iterations": iterations,
+            "nonlinear_iterations": iterations,
             "factorizations": len(self._steppers) if problem.is_linear else iterations,
             "cells": int(self.mesh.nelements),
         }
+        if not problem.is_linear:
+            counters["nonlinear_solver"] = p["nonlinear_solver"]
         return Solution(
             points=self.doflocs,
             times=np.asarray(problem.output_times),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -11,7 +12,7 @@ import pytest
 import cases.cube  # noqa: F401
 from cases import exact
 from cases import nonlinear as nl
-from comparison import Dirichlet, Neumann, get_problem, get_reference, list_problems
+from comparison import Dirichlet, Neumann, get_problem, get_reference, list_problems, references
 
 EPS = np.finfo(float).eps
 EXACT_PROBLEMS = [name for name in sorted(set(list_problems()) | {"cube-3d"}) if get_problem(name).exact is not None]
@@ -286,8 +287,16 @@ def test_nonlinear_factory_rejects_negative_conductivity():
     assert nl.nonlinear_1d(0.5, 0.5).name == "nonlinear-1d(beta=0.5,gamma=0.5)"
 
 
-def test_mol_converges_and_reaches_the_steady_state(tmp_path, monkeypatch):
+@pytest.fixture
+def mol_cache(tmp_path, monkeypatch):
+    """An empty reference cache, in memory and on disk; returns where the MOL references go."""
     monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+    references.clear()
+    yield tmp_path / "mol"
+    references.clear()
+
+
+def test_mol_converges_and_reaches_the_steady_state(mol_cache):
     problem = get_problem("nonlinear-1d-c")
     fine = get_reference("mol")(problem)
     coarse = nl.mol_reference(problem, n=1001)
@@ -301,11 +310,10 @@ def test_mol_converges_and_reaches_the_steady_state(tmp_path, monkeypatch):
     steady = problem.info["steady"](x)
     # at t = 2 the slowest mode (rate ~ pi^2 k_min) has decayed below 1e-5
     assert np.abs(fine(x, problem.t_end) - steady).max() < 1e-5
-    assert len(list(tmp_path.glob("mol-*.npz"))) == 2
+    assert len(list(mol_cache.glob("*.npz"))) == 2
 
 
-def test_mol_steady_state_is_exact_at_late_time(tmp_path, monkeypatch):
-    monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+def test_mol_steady_state_is_exact_at_late_time(mol_cache):
     problem = get_problem("nonlinear-1d-a").with_(output_times=(10.0,))
     ref = nl.mol_reference(problem, n=201)
     x = np.linspace(0, 1, 97)[None]
@@ -315,8 +323,7 @@ def test_mol_steady_state_is_exact_at_late_time(tmp_path, monkeypatch):
     np.testing.assert_allclose(ref(x, 10.0), problem.info["steady"](x), rtol=0, atol=1e-8)
 
 
-def test_mol_matches_exact_linear_problems(tmp_path, monkeypatch):
-    monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+def test_mol_matches_exact_linear_problems(mol_cache):
     x = np.linspace(0, 1, 201)[None]
     slab = get_problem("slab-1d")
     ref = nl.mol_reference(slab, n=1001)
@@ -333,16 +340,25 @@ def test_mol_matches_exact_linear_problems(tmp_path, monkeypatch):
     np.testing.assert_array_equal(ref(x, 0.0), nm.initial_values(x))
 
 
-def test_mol_cache_round_trip(tmp_path, monkeypatch):
-    monkeypatch.setenv("HEATBENCH_CACHE", str(tmp_path))
+def test_mol_cache_round_trip(mol_cache):
     problem = get_problem("nonlinear-1d-b").with_(output_times=(0.05, 0.1))
     first = nl.mol_reference(problem, n=101)
     assert nl.mol_reference(problem, n=101) is first  # memory cache
-    files = list(tmp_path.glob("mol-*.npz"))
+    files = list(mol_cache.glob("*.npz"))
     assert len(files) == 1
-    nl._memory.clear()
+    references.clear()
     again = nl.mol_reference(problem, n=101)
     assert again is not first
     np.testing.assert_array_equal(again.values, first.values)  # read back from disk, bit for bit
     other = nl.mol_reference(problem.with_(output_times=(0.05, 0.2)), n=101)
-    assert other.times[-1] == 0.2 and len(list(tmp_path.glob("mol-*.npz"))) == 2  # times are part of the key
+    assert other.times[-1] == 0.2 and len(list(mol_cache.glob("*.npz"))) == 2  # times are part of the key
+
+
+def test_mol_cache_key_holds_the_material(mol_cache):
+    """Two problems that differ only in the heat capacity get two references (the key is the fingerprint)."""
+    problem = get_problem("nonlinear-1d-b").with_(output_times=(0.05,))
+    slower = problem.with_(material=dataclasses.replace(problem.material, heat_capacity=2.0))
+    a, b = nl.mol_reference(problem, n=101), nl.mol_reference(slower, n=101)
+    assert a is not b and len(list(mol_cache.glob("*.npz"))) == 2
+    x = np.linspace(0.1, 0.9, 9)[None]
+    assert np.all(b(x, 0.05) < a(x, 0.05))  # twice the capacity: the heat from x = 1 has got less far
