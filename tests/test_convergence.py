@@ -131,13 +131,11 @@ CASES = cases()
 def test_observed_order_meets_the_claim(case: Case) -> None:
     problem = sine_problem(case.dim, T_END)
     params = dict(case.params)
-    seeds = params.pop("seed", None)
-    seeds = seeds if isinstance(seeds, list) else [seeds] if seeds is not None else [None]
+    draws = [{"seed": s} for s in params.pop("seed")] if "seed" in params else [{}]
     resolutions = RESOLUTIONS[case.dim]
-    runs = [[run(case.solver, problem, n, **params, **({} if s is None else {"seed": s})) for s in seeds]
-            for n in resolutions]
+    runs = [[run(case.solver, problem, n, **params, **draw) for draw in draws] for n in resolutions]
     h = [problem.domain.spacing(n) for n in resolutions]
-    slack = SLACK_IRREGULAR if len(seeds) > 1 else SLACK
+    slack = SLACK_IRREGULAR if len(draws) > 1 else SLACK
     for norm in ("max_error", "l2_error"):
         errors = [float(np.median([getattr(r, norm) for r in draws])) for draws in runs]
         fit = observed_order(h, errors)
