@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -113,7 +114,7 @@ def test_a_study_naming_an_unregistered_report_writer_is_refused_and_touches_not
     out = tmp_path / "out"
     out.mkdir()
     (out / "results.sqlite").write_bytes(b"not touched")
-    (out / "study.json").write_text('{"study": "%s", "title": "x"}' % study)
+    (out / "study.json").write_text(json.dumps({"study": str(study), "title": "x"}))
     before = _snapshot(out)
     for args in (["run-all", "--study", str(study), "--out", str(out)], ["report", str(out)]):
         code = main([*args, "--no-progress"] if args[0] == "run-all" else args)

@@ -277,7 +277,7 @@ def test_convergence_verdicts(errors, implicit, verdict) -> None:
 def test_code_version_covers_the_helper_modules_a_solver_imports(solver: str) -> None:
     # all three march by methods/schedule.py; a change there must not reuse their stored runs
     from comparison import get_solver
-    from comparison.harness import _source_modules
+    from comparison.fingerprint import _source_modules
 
     assert "methods.schedule" in _source_modules(get_solver(solver))
 
