@@ -22,7 +22,13 @@
    field), best of 3 alternating, with the paper's 3.8 s (Table 3, other hardware, end time
    unknown) beside it.
 
-``python benchmarks/bench_particles.py [1|2|3 ...]`` runs only the sections named. The
+4. The choices inside the compiled Euler kernels (:mod:`methods.particles.kernels_numba`),
+   each against the kernel recompiled without it, at 317 x 317 on one thread: fused multiply-adds
+   (``fastmath={"contract"}``) in the CSR and the row-segment kernel, and unsigned column
+   indices in the CSR kernel (numba then skips the negative-index wraparound test) against
+   ``int32`` and ``int64`` ones.
+
+``python benchmarks/bench_particles.py [1|2|3|4 ...]`` runs only the sections named. The
 machine is shared: wall times vary from run to run (best of several is printed).
 """
 
@@ -212,7 +218,7 @@ def main() -> None:
     if len(sys.argv) == 3 and sys.argv[1] == "--assemble":
         print(json.dumps(assemble(int(sys.argv[2]))))
         return
-    sections = set(sys.argv[1:]) or {"1", "2", "3"}
+    sections = set(sys.argv[1:]) or {"1", "2", "3", "4"}
     print(f"particle benchmarks on {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
     if "1" in sections:
         assembly()
@@ -220,6 +226,8 @@ def main() -> None:
         step_costs()
     if "3" in sections:
         plate()
+    if "4" in sections:
+        kernel_choices()
 
 
 def assembly() -> None:
@@ -277,6 +285,63 @@ def plate() -> None:
     print(f"   paper (Table 3, other hardware, end time unknown): {PAPER_TABLE3_81} s")
     for t, v in r["centre"].items():
         print(f"   centre T({t:g}) = {v:.3f}   paper {TABLE2[t]:.2f}   diff {v - TABLE2[t]:+.3f}")
+
+
+def kernel_variants(N: int, steps: int, repeats: int = 5) -> dict:
+    """Seconds per explicit Euler step of the compiled kernels as shipped and recompiled without
+    one of their choices (best of ``repeats`` alternating rounds of 3 calls of ``steps`` steps)."""
+    import numba
+
+    from methods.particles import kernels_numba as kn
+
+    solver = plate_operator(N)
+    L, c = solver.system.L, solver.system.c(0.0)
+    dt = 1e-7
+    csr = kn.CompiledEuler(L, dia_fill=0.0)  # every operator as CSR
+    seg = kn.CompiledEuler(L)  # the lattice's row segments ("stencil")
+    csr_plain = numba.njit(parallel=True, nogil=True)(kn.csr_euler.py_func)
+    seg_plain = numba.njit(parallel=True, nogil=True, boundscheck=False)(kn.segment_euler.py_func)
+
+    def csr_run(kernel, indices):
+        u, buf = np.zeros(csr.n), np.empty(csr.n)
+        return lambda: kernel(csr.indptr, indices, csr.data, u, c, dt, steps, buf)
+
+    def seg_run(kernel):
+        u, buf = seg._state(np.zeros(seg.n))
+        return lambda: kernel(seg.seg, seg.groups, seg.offsets, seg.coef, u, buf, seg.pad, c, dt, steps,
+                              seg.tile, seg.acc_size)
+
+    runs = {
+        "csr, FMA, uint32 indices (shipped)": csr_run(kn.csr_euler, csr.indices),
+        "csr, no FMA": csr_run(csr_plain, csr.indices),
+        "csr, int32 indices": csr_run(kn.csr_euler, csr.indices.astype(np.int32)),
+        "csr, int64 indices": csr_run(kn.csr_euler, csr.indices.astype(np.int64)),
+        f"{seg.format}, FMA (shipped)": seg_run(kn.segment_euler),
+        f"{seg.format}, no FMA": seg_run(seg_plain),
+    }
+    previous = numba.get_num_threads()
+    numba.set_num_threads(1)  # one thread: the flags change the work per row, not the parallel split
+    try:
+        for run in runs.values():  # compile every variant before timing
+            run()
+        best = dict.fromkeys(runs, np.inf)
+        for _ in range(repeats):
+            for name, run in runs.items():
+                best[name] = min(best[name], _best(run, 3) / steps)
+    finally:
+        numba.set_num_threads(previous)
+    return {"N": N, "n": csr.n, "nnz": csr.nnz, "steps": steps, "step_s": best}
+
+
+def kernel_choices() -> None:
+    print("\n4. the compiled Euler kernels' choices, each against the kernel recompiled without it")
+    r = kernel_variants(317, 50)
+    print(f"   plate 317x317 (n={r['n']}, nnz={r['nnz']}), one thread, {r['steps']} steps per call, "
+          "best of 15 (5 rounds of 3)")
+    shipped = {"csr": r["step_s"]["csr, FMA, uint32 indices (shipped)"]}
+    for name, s in r["step_s"].items():
+        base = shipped.setdefault(name.split(",")[0], s)
+        print(f"      {name:36s} step {s * 1e3:8.3f} ms   x{s / base:5.2f} of the shipped kernel")
 
 
 if __name__ == "__main__":

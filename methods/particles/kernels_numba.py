@@ -47,8 +47,8 @@ from scipy import sparse
 FloatArray = npt.NDArray[np.float64]
 
 #: floating-point flags of the kernels: fused multiply-add allowed (one rounding per product
-#: and sum instead of two, 10-15 % faster here), no reassociation, so a row is still summed
-#: in increasing column order
+#: and sum instead of two; its gain is measured by section 4 of ``benchmarks/bench_particles.py``),
+#: no reassociation, so a row is still summed in increasing column order
 _CONTRACT = {"contract"}
 
 
@@ -256,7 +256,7 @@ class CompiledEuler:
         if not (n and offsets.size and offsets.size * n <= dia_fill * A.nnz):
             self.format = "csr"
             # unsigned column indices: numba then skips the negative-index wraparound test
-            # (twice as fast); the row pointers as intp
+            # (measured by section 4 of benchmarks/bench_particles.py); the row pointers as intp
             self.indptr = A.indptr.astype(np.intp)
             self.indices = A.indices.astype(np.uint32 if n < 2**32 else np.uint64)
             self.data = A.data
