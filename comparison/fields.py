@@ -23,6 +23,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -129,7 +130,7 @@ def _pyvista_images(panels: Sequence[Panel], px: int = _PX) -> list[np.ndarray]:
     vtk.vtkObject.GlobalWarningDisplayOff()  # "bad X server connection" is expected off-screen
     pv.OFF_SCREEN = True
     images = []
-    plotter = pv.Plotter(off_screen=True, window_size=(px, px), border=False)
+    plotter: Any = pv.Plotter(off_screen=True, window_size=[px, px], border=False)  # pyvista's own hints are partial
     try:
         for panel in panels:
             p = np.asarray(panel.points, dtype=float).reshape(2, -1)

@@ -146,5 +146,5 @@ def finest(rows: pd.DataFrame, prefer: int | None = None) -> int | None:
     ok = rows[rows["status"] == "ok"]
     if ok.empty:
         return None
-    ns = sorted(ok["resolution"].unique())
-    return int(prefer) if prefer in ns else int(ns[-1])
+    ns = sorted(int(n) for n in ok["resolution"].unique())
+    return prefer if prefer is not None and prefer in ns else ns[-1]

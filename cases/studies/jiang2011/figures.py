@@ -305,26 +305,7 @@ def convergence_grid(conv: pd.DataFrame, problems: Sequence[str], path: Path, ki
     st = plots.styles(list(zip(conv["label"], conv["solver"])))
     seen: dict[str, Any] = {}
     for ax, problem in zip(axes.flat, problems):
-        g = conv[conv["problem"] == problem]
-        for r in g.itertuples():
-            x = np.asarray(r.dx if kind == "convergence" else r.total_s, dtype=float)
-            e = np.asarray(r.errors, dtype=float)
-            keep = (e > 0) & (x > 0) & np.isfinite(e)
-            if keep.sum():
-                (h,) = ax.loglog(x[keep], e[keep], ms=3.5, lw=1.1, mfc="none", **st[r.label])
-                seen.setdefault(r.label, h)
-        if kind == "convergence" and len(g):
-            _slopes(ax, g, seen)
-            _dx_ticks(ax, sorted({v for r in g.itertuples() for v in r.dx}))
-        else:
-            from matplotlib.ticker import NullFormatter
-
-            ax.xaxis.set_minor_formatter(NullFormatter())
-        what = g["error"].iloc[0] if len(g) else "error"
-        ax.set_title(f"{problem} (t = {g['t_final'].iloc[0]:g})" if len(g) else problem, fontsize=8)
-        ax.set_xlabel("spacing dx" + (" (m)" if problem == "plate" else "") if kind == "convergence"
-                      else "CPU time, set-up + solve without JIT (s)")
-        ax.set_ylabel(f"{what} at the final time")
+        _grid_panel(ax, conv[conv["problem"] == problem], problem, kind, st, seen)
     for ax in list(axes.flat)[len(problems):]:
         ax.set_visible(False)
     fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=4, frameon=False, fontsize=7,
@@ -333,6 +314,29 @@ def convergence_grid(conv: pd.DataFrame, problems: Sequence[str], path: Path, ki
                  else "Work-precision: error against CPU time (timings vary from run to run)")
     fig.tight_layout()
     return _write(fig, path)
+
+
+def _grid_panel(ax: Any, g: pd.DataFrame, problem: str, kind: str, st: Mapping[str, dict], seen: dict[str, Any]) -> None:
+    """One problem's panel of the grid; ``seen`` collects the legend's handles by label."""
+    for r in g.itertuples():
+        x = np.asarray(r.dx if kind == "convergence" else r.total_s, dtype=float)
+        e = np.asarray(r.errors, dtype=float)
+        keep = (e > 0) & (x > 0) & np.isfinite(e)
+        if keep.sum():
+            (h,) = ax.loglog(x[keep], e[keep], ms=3.5, lw=1.1, mfc="none", **st[r.label])
+            seen.setdefault(r.label, h)
+    if kind == "convergence" and len(g):
+        _slopes(ax, g, seen)
+        _dx_ticks(ax, sorted({v for r in g.itertuples() for v in r.dx}))
+    else:
+        from matplotlib.ticker import NullFormatter
+
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    what = g["error"].iloc[0] if len(g) else "error"
+    ax.set_title(f"{problem} (t = {g['t_final'].iloc[0]:g})" if len(g) else problem, fontsize=8)
+    ax.set_xlabel("spacing dx" + (" (m)" if problem == "plate" else "") if kind == "convergence"
+                  else "CPU time, set-up + solve without JIT (s)")
+    ax.set_ylabel(f"{what} at the final time")
 
 
 def _slopes(ax: Any, g: pd.DataFrame, seen: dict[str, Any]) -> None:
