@@ -293,7 +293,7 @@ def table2_differences(t2: pd.DataFrame, published: pd.DataFrame | None) -> pd.D
 
 
 def plate_early(t2: pd.DataFrame) -> str:
-    """``"fo-ssph 0.354, efg 0.361 at N = 81"``: FO-SSPH's and EFG's centre at t = 0.01 s ("" if none)."""
+    """FO-SSPH's and EFG's centre at t = 0.01 s, as ``"fo-ssph T, efg T at N = n"`` ("" if neither ran)."""
     if t2.empty or "T(0.01)" not in t2:
         return ""
     n = PAPER_N["plate"] if PAPER_N["plate"] in set(t2["N"]) else int(t2["N"].max())
