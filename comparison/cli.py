@@ -195,7 +195,8 @@ def _write(out: Path, study: Study, title: str, published: Path | None = None, o
     from .studyfile import study_report
 
     meta = {"title": title, "published": _portable(published), "problems": list(order or []),
-            "intro": intro, "study": _portable(spec.path if spec is not None else None)}
+            "intro": intro, "study": _portable(spec.path if spec is not None else None),
+            "study_name": spec.name if spec is not None else None}
     (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
     own = spec is not None and spec.report is not None
     report = write_report(out, study.runs, study.values, title=title, published=load_published(published),
@@ -264,11 +265,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     meta = {}
     if (out / "study.json").exists():
         meta = json.loads((out / "study.json").read_text())
-    spec = None
-    if _located(meta.get("study")) is not None:  # its report writer is checked before anything is written
-        from .studyfile import load_study
-
-        spec = load_study(_located(meta["study"]))
+    spec = _study_of(meta)  # its report writer is checked before anything is written
     with Store(db) as store:
         runs = store.runs()
         wanted = None
@@ -288,6 +285,20 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 _ROOT = Path(__file__).resolve().parent.parent
+
+
+def _study_of(meta: dict[str, Any]) -> StudySpec | None:
+    """The study a results folder came from: its file where study.json says, else the installed
+    study of that name (a study moved since), else None (the generic report only)."""
+    from .registry import list_studies
+    from .studyfile import load_study
+
+    path = _located(meta.get("study"))
+    if path is None and meta.get("study_name") in list_studies():
+        path = list_studies()[meta["study_name"]]
+    if path is None and meta.get("study"):
+        print(f"heatbench: note: the study {meta['study']} is gone; writing the generic report only", file=sys.stderr)
+    return load_study(path) if path is not None else None
 
 
 def _portable(path: Path | None) -> str | None:
