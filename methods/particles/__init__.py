@@ -7,7 +7,10 @@
 - :mod:`.neighbours`: cKDTree neighbour pairs with per-pair smoothing lengths.
 - :mod:`.operators`: sparse gradient and Laplacian operators (FO-SSPH corrected gradient,
   plain SPH, Brookshaw, CSPM, MSPH).
-- :mod:`.integrators`: explicit Euler, RK4, theta and exponential time stepping.
+- :mod:`.integrators`: one stepper per method (explicit Euler, RK4, theta, exponential) and
+  the march to the output times.
+- :mod:`.kernels_numba`, :mod:`.kernels_scipy`: the explicit Euler step of a linear system
+  as a compiled kernel (numba) and as scipy's fused sparse mat-vec.
 - :mod:`.solvers`: the registered solvers ``fo-ssph``, ``sph``, ``sph-brookshaw``, ``cspm``,
   ``msph``.
 """
