@@ -202,8 +202,8 @@ def dolfinx_reference(
                   write=_mpi_rank() == 0)
 
 
-#: The fine table, its node spacing and the check run's table.
-Runs = Callable[[], tuple[FloatArray, tuple[float, ...], FloatArray]]
+#: Runs the fine and the check reference: the fine table, its node spacing and the check run's table.
+_Runs = Callable[[], tuple[FloatArray, tuple[float, ...], FloatArray]]
 
 
 @dataclass(frozen=True)
@@ -213,7 +213,7 @@ class _Plan:
 
     settings: dict[str, Any]
     fields: dict[str, Any]
-    runs: Runs
+    runs: _Runs
 
 
 def _graded_plan(
@@ -254,10 +254,12 @@ def _uniform_plan(
 
 
 def _grid_fields(problem: Problem, resolution: int, degree: int, dt: float) -> dict[str, Any]:
+    """The :class:`ReferenceField` attributes of the grid and the largest step."""
     return dict(lower=tuple(problem.domain.lower), resolution=resolution, degree=degree, dt=dt)
 
 
 def _mpi_rank() -> int:
+    """This process's rank in ``COMM_WORLD``: rank 0 writes the disk cache."""
     import dolfinx_solver  # noqa: F401
     from mpi4py import MPI
 
