@@ -29,7 +29,7 @@ class Solution:
     values
         Temperatures, shape ``(m, n)``: ``values[i]`` at ``times[i]`` on ``points``.
     counters
-        Work counters (``steps``, ``nnz``, ``dofs``, ``newton_iterations`` ...).
+        Work counters, named as :data:`comparison.records.COUNTERS` (``steps``, ``nnz``, ``dofs``, ``nonlinear_iterations`` ...).
     interpolator
         The method's own reconstruction (FEM basis, MLS). Without it, :meth:`evaluate`
         interpolates linearly: on a tensor grid by :class:`scipy.interpolate.RegularGridInterpolator`,

@@ -549,7 +549,9 @@ class EFGSolver(Solver):
                 out.append(a.copy())
         coeffs = np.array(out)
         values = (self.Phi_nodes @ coeffs.T).T
-        counters: dict[str, Any] = dict(self.counters, steps=steps, factorizations=len(self._factors))
+        # a nonlinear step factorises its Jacobian at every iteration (as the FEM solvers count)
+        factorizations = len(self._factors) if problem.is_linear else iterations
+        counters: dict[str, Any] = dict(self.counters, steps=steps, factorizations=factorizations)
         if not problem.is_linear:
             counters.update(nonlinear_iterations=iterations, nonlinear_solver=p["nonlinear_solver"])
         return Solution(
