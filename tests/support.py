@@ -1,4 +1,4 @@
-"""Helpers the tests share: run one solver, the decaying sine problem, observed orders.
+"""Helpers the tests share: build or run one solver, the decaying sine problem, observed orders.
 
 ``from support import run, sine_problem, convergence`` (``conftest.py`` puts this folder
 on ``sys.path``). Orders are always fitted by :func:`comparison.metrics.observed_order`,
@@ -16,7 +16,7 @@ import numpy as np
 
 from comparison import Problem, Solution, Solver, get_solver, metrics
 
-__all__ = ["Run", "convergence", "fit_order", "make_solver", "observed_order", "run", "sine_problem"]
+__all__ = ["Run", "build", "convergence", "fit_order", "make_solver", "observed_order", "run", "sine_problem"]
 
 observed_order = metrics.observed_order  # the one order fit (least squares in log-log, and pairwise)
 
@@ -44,6 +44,14 @@ def make_solver(solver: str | type[Solver] | Solver, problem: Problem | None = N
     return cls(**{**defaults, **params})
 
 
+def build(solver: str | type[Solver] | Solver, problem: Problem, resolution: int, **params: Any) -> Solver:
+    """:func:`make_solver`, then ``setup(problem, resolution)``: the solver ready to solve, for a
+    test that looks at what setup built (operators, nodes, a steady solve) or solves itself."""
+    s = make_solver(solver, problem, **params)
+    s.setup(problem, resolution)
+    return s
+
+
 def run(solver: str | type[Solver] | Solver, problem: Problem, resolution: int, **params: Any) -> Run:
     """Construct ``solver`` with ``params`` (see :func:`make_solver`), ``setup`` and ``solve``.
 
@@ -51,8 +59,7 @@ def run(solver: str | type[Solver] | Solver, problem: Problem, resolution: int, 
     the final output time, ``l2_error`` the RMS error over the points (``metrics.max_error``,
     ``metrics.l2_error``): the harness's ``max_error`` and ``l2_error`` columns.
     """
-    s = make_solver(solver, problem, **params)
-    s.setup(problem, resolution)
+    s = build(solver, problem, resolution, **params)
     sol = s.solve()
     max_err = l2_err = math.nan
     if problem.exact is not None:

@@ -3,30 +3,30 @@ convergence, the paper's plate, mixed conditions and k(T)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
+
 import numpy as np
 import pytest
+from support import Run, build, convergence, sine_problem
+from support import run as run_solver
 
 from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, get_problem, get_solver
 from methods.efg import EFGSolver, basis_exponents, gauss_grid, monomials, shape_matrix, weight_function
 
+run = partial(run_solver, EFGSolver)  # run(problem, resolution, **params): construct, set up, solve
+built = partial(build, EFGSolver)  # built(problem, resolution, **params): an EFGSolver set up, not solved
 
-def unit_problem(dim: int, field=None, boundary=None, times=(0.1,), source=0.0, initial=0.0) -> Problem:
+
+def patch_problem(dim: int, field, boundary, times=(0.1,), source=0.0, initial=0.0) -> Problem:
+    """The unit box with k = rho c = 1, the given sides' conditions and exact ``field``: patch tests."""
     box = Box((0.0,) * dim, (1.0,) * dim)
-    boundary = boundary if boundary is not None else {s: Dirichlet(field if field else 0.0) for s in box.sides}
-    return Problem("unit", box, Material(1.0, 1.0), boundary, initial, times, source=source, exact=field)
+    return Problem("patch", box, Material(1.0, 1.0), boundary, initial, times, source=source, exact=field)
 
 
 def linear_field(x, t):
     x = np.asarray(x, dtype=float)
     return 1.0 + 2.0 * x[0] + (3.0 * x[1] if x.shape[0] > 1 else 0.0)
-
-
-def sine_decay(dim: int):
-    def field(x, t):
-        x = np.asarray(x, dtype=float).reshape(dim, -1)
-        return np.exp(-dim * np.pi**2 * t) * np.prod(np.sin(np.pi * x), axis=0)
-
-    return field
 
 
 # -- weight functions and MLS consistency ----------------------------------------------------
@@ -68,8 +68,7 @@ def consistency_errors(solver: EFGSolver) -> tuple[float, float]:
 @pytest.mark.parametrize("basis", ["linear", "quadratic"])
 @pytest.mark.parametrize("dim", [1, 2])
 def test_partition_of_unity_and_reproduction(dim, basis, distribution):
-    s = EFGSolver()
-    s.setup(unit_problem(dim), 11, basis=basis, distribution=distribution)
+    s = built(sine_problem(dim), 11, basis=basis, distribution=distribution)  # the problem gives the box only
     _, _, _, _, phi, dphi = s.quadrature()
     pou = np.abs(phi.sum(axis=1) - 1).max()
     gpou = np.abs(dphi.sum(axis=2)).max()
@@ -81,8 +80,7 @@ def test_partition_of_unity_and_reproduction(dim, basis, distribution):
 @pytest.mark.parametrize("support", ["rectangular", "circular"])
 @pytest.mark.parametrize("weight", ["cubic", "quartic", "gaussian"])
 def test_gradients_match_finite_differences(weight, support):
-    s = EFGSolver()
-    s.setup(unit_problem(2), 6, weight=weight, support=support, distribution="irregular")
+    s = built(sine_problem(2), 6, weight=weight, support=support, distribution="irregular")
     x = np.random.default_rng(3).uniform(0.02, 0.98, (2, 40))
     idx, valid, _, dphi = s.shape(x)
     eps = 1e-6
@@ -107,8 +105,7 @@ PATCH_BOUNDARIES = {
 @pytest.mark.parametrize("support", ["rectangular", "circular"])
 @pytest.mark.parametrize("case", ["dirichlet", "mixed"])
 def test_patch_test_steady_linear_field(case, support):
-    s = EFGSolver()
-    s.setup(unit_problem(2, linear_field, PATCH_BOUNDARIES[case]), 11, support=support, distribution="irregular")
+    s = built(patch_problem(2, linear_field, PATCH_BOUNDARIES[case]), 11, support=support, distribution="irregular")
     a = s.steady()
     x = np.random.default_rng(0).uniform(0, 1, (2, 300))
     assert np.abs(s.Phi_nodes @ a - linear_field(s.nodes, 0)).max() < 1e-10  # linear fields are in the space
@@ -116,8 +113,7 @@ def test_patch_test_steady_linear_field(case, support):
 
 
 def test_patch_test_1d():
-    s = EFGSolver()
-    s.setup(unit_problem(1, linear_field, {"left": Dirichlet(linear_field), "right": Neumann(2.0)}), 9)
+    s = built(patch_problem(1, linear_field, {"left": Dirichlet(linear_field), "right": Neumann(2.0)}), 9)
     a = s.steady()
     assert np.abs(s.Phi_nodes @ a - linear_field(s.nodes, 0)).max() < 1e-10  # exact, as in 2D
 
@@ -128,11 +124,9 @@ def test_transient_patch_test_time_dependent_dirichlet(theta):
     def field(x, t):
         return linear_field(x, t) + t
 
-    prob = unit_problem(2, field, {s: Dirichlet(field) for s in ("left", "right", "bottom", "top")},
-                        times=(0.05, 0.125), source=1.0, initial=field)
-    s = EFGSolver()
-    s.setup(prob, 9, dt=0.02, theta=theta)
-    sol = s.solve()
+    prob = patch_problem(2, field, {s: Dirichlet(field) for s in ("left", "right", "bottom", "top")},
+                         times=(0.05, 0.125), source=1.0, initial=field)
+    sol = run(prob, 9, dt=0.02, theta=theta).solution
     for t in prob.output_times:
         assert np.abs(sol.at(t) - field(sol.points, t)).max() < 1e-10  # exact in space and in time
     assert sol.steps == 3 + 4  # 0.05 = 2 x 0.02 + 0.01, then 0.075 = 3 x 0.02 + 0.015: shortened last steps
@@ -140,63 +134,62 @@ def test_transient_patch_test_time_dependent_dirichlet(theta):
 
 def test_plain_gauss_patch_error_is_quadrature_error():
     """Without VCI the patch test fails at the quadrature error, which falls with quad_order."""
-    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    prob = patch_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
     errors = []
     for order in (4, 8):
-        s = EFGSolver()
-        s.setup(prob, 11, integration="gauss", quad_order=order)
+        s = built(prob, 11, integration="gauss", quad_order=order)
         errors.append(np.abs(s.Phi_nodes @ s.steady() - linear_field(s.nodes, 0)).max())
     assert errors[1] < errors[0] / 100  # Gauss error of rational MLS integrands: ~3e-5 -> ~5e-9
 
 
 def test_penalty_error_falls_with_the_penalty():
-    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    prob = patch_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
     errors = []
     for penalty in (1e4, 1e7):
-        s = EFGSolver()
-        s.setup(prob, 11, bc="penalty", penalty=penalty)
+        s = built(prob, 11, bc="penalty", penalty=penalty)
         errors.append(np.abs(s.Phi_nodes @ s.steady() - linear_field(s.nodes, 0)).max())
     assert errors[1] < errors[0] / 100  # penalty is consistent only to O(1/beta)
     assert errors[1] < 1e-5  # beta = 1e7 max|K_ij|
 
 
 def test_node_collocated_multipliers_satisfy_the_nodal_values():
-    prob = unit_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
-    s = EFGSolver()
-    s.setup(prob, 11, multipliers="nodes")
+    prob = patch_problem(2, linear_field, PATCH_BOUNDARIES["dirichlet"])
+    s = built(prob, 11, multipliers="nodes")
     a = s.steady()
     mask, g = prob.dirichlet(s.nodes, 0.0)
     assert np.abs((s.Phi_nodes @ a)[mask] - g[mask]).max() < 1e-12  # u^h(x_b) = g(x_b) is imposed exactly
 
 
 # -- convergence ------------------------------------------------------------------------------
-def l2_errors(dim, resolutions, **params):
-    field = sine_decay(dim)
-    prob = unit_problem(dim, field, times=(0.05,), initial=field)
-    xe, we = gauss_grid([np.linspace(0, 1, 41)] * dim, 6)
-    out = []
-    for N in resolutions:
-        s = EFGSolver()
-        s.setup(prob, N, theta=0.5, **params)
-        sol = s.solve()
-        out.append(np.sqrt(np.sum(we * (sol.evaluate(xe, 0.05) - field(xe, 0.05)) ** 2)))
-    h = 1.0 / (np.asarray(resolutions) - 1)
-    return np.polyfit(np.log(h), np.log(out), 1)[0], out
+def l2_error(problem: Problem) -> Callable[[Run], float]:
+    """The L2 norm of the error at the last output time by 6-point Gauss on 40^dim cells of the unit
+    box (an ``error`` for ``support.convergence``)."""
+    xe, we = gauss_grid([np.linspace(0, 1, 41)] * problem.dim, 6)
+    t = problem.output_times[-1]
+    return lambda r: float(np.sqrt(np.sum(we * (r.solution.evaluate(xe, t) - problem.exact(xe, t)) ** 2)))
+
+
+def l2_order(dim: int, resolutions: list[int], **params) -> tuple[float, list[float]]:
+    """The least-squares L2 order (``observed_order``, by ``convergence``) of Crank-Nicolson EFG on the sine mode at
+    t = 0.05, and the errors."""
+    problem = sine_problem(dim, t_end=0.05)
+    fit, errors = convergence(EFGSolver, problem, resolutions, error=l2_error(problem), theta=0.5, **params)
+    return fit.alpha, errors
 
 
 @pytest.mark.parametrize("distribution", ["regular", "irregular"])
 def test_l2_order_linear_basis_1d(distribution):
-    order, _ = l2_errors(1, [21, 41, 81], dt=1e-5, distribution=distribution)
+    order, _ = l2_order(1, [21, 41, 81], dt=1e-5, distribution=distribution)
     assert order >= 1.8  # linear MLS: O(h^2) in L2 (regular nodes superconverge, ~3.5)
 
 
 def test_l2_order_quadratic_basis_1d():
-    order, _ = l2_errors(1, [11, 21, 41], dt=1e-5, basis="quadratic")
+    order, _ = l2_order(1, [11, 21, 41], dt=1e-5, basis="quadratic")
     assert order >= 2.8  # quadratic MLS: O(h^3) in L2
 
 
 def test_l2_order_linear_basis_2d():
-    order, errors = l2_errors(2, [9, 17], dt=1e-3)
+    order, errors = l2_order(2, [9, 17], dt=1e-3)
     assert order >= 1.8  # linear MLS: O(h^2) in L2; CN time error at dt=1e-3 (~1e-6) is below both errors
     assert errors[-1] < 1e-4
 
@@ -206,21 +199,16 @@ def test_plate_centre_quick_form():
     """Quick form of the 81 x 81, dt = 1e-5 check (benchmarks/bench_efg.py runs the full one)."""
     centre = np.array([[0.5], [0.5]])
     prob = get_problem("plate")
-    s = EFGSolver()
-    s.setup(prob.with_(output_times=(0.05,)), 41, dt=1e-5)
-    sol = s.solve()
+    sol = run(prob.with_(output_times=(0.05,)), 41, dt=1e-5).solution
     assert abs(sol.evaluate(centre, 0.05)[0] - 80.70696) < 0.1  # issue 5: within 0.1 C of the exact centre
-    s = EFGSolver()
-    s.setup(prob.with_(output_times=(0.5,)), 41, dt=1e-3)
-    sol = s.solve()
+    sol = run(prob.with_(output_times=(0.5,)), 41, dt=1e-3).solution
     assert abs(sol.evaluate(centre, 0.5)[0] - 199.98323) < 0.1  # near steady: BE's error has decayed
 
 
 # regular nodes: 8e-4 C measured at 21 x 21; irregular (gamma = 0.5): 2e-3 to 1.6e-2 C at 41 x 41, seeds 0-2
 @pytest.mark.parametrize("distribution, resolution, tol", [("regular", 21, 0.01), ("irregular", 41, 0.05)])
 def test_plate_steady_state_and_well_posed_constraints(distribution, resolution, tol):
-    s = EFGSolver()
-    s.setup(get_problem("plate"), resolution, distribution=distribution)
+    s = built(get_problem("plate"), resolution, distribution=distribution)
     a = s.steady(10.0)
     assert abs(s.interpolate(np.array([[0.5], [0.5]]), a)[0] - 200.0) < tol  # eq (25): 200 C at the centre
     smallest = np.linalg.svd(s.C.toarray(), compute_uv=False).min()
@@ -229,10 +217,7 @@ def test_plate_steady_state_and_well_posed_constraints(distribution, resolution,
 
 
 def test_values_are_the_mls_field_at_the_nodes():
-    prob = unit_problem(2, sine_decay(2), times=(0.02,), initial=sine_decay(2))
-    s = EFGSolver()
-    s.setup(prob, 11, dt=1e-3)
-    sol = s.solve()
+    sol = run(sine_problem(2, t_end=0.02), 11, dt=1e-3).solution
     assert np.abs(sol.values[0] - sol.evaluate(sol.points, 0.02)).max() < 1e-12  # values = u^h(x_I)
     assert np.abs(sol.values[0] - sol.coefficients[0]).max() > 1e-3  # MLS does not interpolate: a_I != u^h(x_I)
 
@@ -240,9 +225,7 @@ def test_values_are_the_mls_field_at_the_nodes():
 @pytest.mark.parametrize("bc", ["lagrange", "penalty"])
 def test_mixed_dirichlet_and_insulated_side(bc):
     prob = get_problem("mixed-2d-neumann")
-    s = EFGSolver()
-    s.setup(prob, 21, dt=1e-4, bc=bc)
-    sol = s.solve()
+    sol = run(prob, 21, dt=1e-4, bc=bc).solution
     for t in prob.output_times:
         # BE at dt = 1e-4 dominates: ~4e-3 at t = 0.01 (steep start), ~7e-4 later
         assert np.abs(sol.at(t) - prob.exact(sol.points, t)).max() < (1e-2 if t < 0.05 else 2e-3)
@@ -250,14 +233,13 @@ def test_mixed_dirichlet_and_insulated_side(bc):
 
 def test_time_dependent_neumann_flux_1d():
     prob = get_problem("neumann-1d")  # T = exp(-mu^2 t) sin(mu x), outward flux k mu cos(mu) exp(-mu^2 t) at x = 1
-    errors = []
-    for N in (21, 41):
-        s = EFGSolver()
-        s.setup(prob, N, dt=1e-3, theta=0.5)
-        sol = s.solve()
-        errors.append(max(np.abs(sol.at(t) - prob.exact(sol.points, t)).max() for t in prob.output_times))
+    def worst(r: Run) -> float:  # the max error at the nodes over every output time
+        return max(np.abs(r.solution.at(t) - prob.exact(r.solution.points, t)).max() for t in prob.output_times)
+
+    fit, errors = convergence(EFGSolver, prob, (21, 41), error=worst, dt=1e-3, theta=0.5)
     assert errors[0] < 3e-5  # measured 1.1e-5: O(h^2) with h = 0.05
-    assert errors[0] / errors[1] > 3.0  # second order: ratio ~3.8 (CN error at dt = 1e-3 is ~1e-8)
+    # second order: ratio ~3.8 on the halved h (CN error at dt = 1e-3 is ~1e-8); ratio > 3 is order > log2(3)
+    assert fit.alpha > np.log2(3.0), (errors, fit)
 
 
 @pytest.mark.parametrize("case", ["a", "b", "c"])
@@ -266,9 +248,7 @@ def test_nonlinear_conductivity_newton_and_picard(case):
     x = np.array([[0.25, 0.5, 0.75]])
     sols = {}
     for method in ("newton", "picard"):
-        s = EFGSolver()
-        s.setup(prob, 41, dt=2e-2, nonlinear_solver=method)
-        sols[method] = s.solve()
+        sols[method] = run(prob, 41, dt=2e-2, nonlinear_solver=method).solution
     newton, picard = sols["newton"], sols["picard"]
     assert np.abs(newton.evaluate(x, 5.0) - prob.info["steady"](x)).max() < 1e-6  # steady closed form, N = 41
     assert np.abs(newton.values - picard.values).max() < 1e-8  # same discrete problem, tolerance 1e-10
@@ -277,8 +257,7 @@ def test_nonlinear_conductivity_newton_and_picard(case):
 
 
 def test_nonconvergence_is_a_clear_error():
-    s = EFGSolver()
-    s.setup(get_problem("nonlinear-1d-c").with_(output_times=(0.1,)), 21, dt=0.05, max_iterations=1)
+    s = built(get_problem("nonlinear-1d-c").with_(output_times=(0.1,)), 21, dt=0.05, max_iterations=1)
     with pytest.raises(RuntimeError, match="did not converge"):
         s.solve()
 
@@ -289,8 +268,8 @@ def test_registry_parameters_and_support():
     s = EFGSolver()
     assert s.expected_order(get_problem("plate"), {}) == 2.0
     assert s.expected_order(get_problem("plate"), {"basis": "quadratic"}) == 3.0
-    assert s.supports(unit_problem(3))[0] is False
+    assert s.supports(sine_problem(3))[0] is False
     with pytest.raises(ParameterError, match="weight"):
-        s.setup(unit_problem(1), 11, weight="spline")
+        built(sine_problem(1), 11, weight="spline")  # a choice: refused at construction
     with pytest.raises(ParameterError, match="d_max"):
-        s.setup(unit_problem(1), 11, d_max=0.5)
+        built(sine_problem(1), 11, d_max=0.5)  # a range: refused by setup

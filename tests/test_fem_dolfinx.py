@@ -10,10 +10,14 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import Run, convergence, observed_order, sine_problem
+from support import run as run_solver
 
 pytest.importorskip("dolfinx_solver")
 
@@ -32,10 +36,7 @@ from methods.schedule import time_steps  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run(problem: Problem, resolution: int, **params):
-    solver = FemDolfinx()
-    solver.setup(problem, resolution, **params)
-    return solver.solve()
+run = partial(run_solver, FemDolfinx)  # every run here is fem-dolfinx's: run(problem, resolution, **params)
 
 
 def sample_points(domain: Box, per_axis: int) -> np.ndarray:
@@ -44,14 +45,11 @@ def sample_points(domain: Box, per_axis: int) -> np.ndarray:
     return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
 
 
-def l2_error(problem: Problem, solution, t: float, per_axis: int) -> float:
-    """RMS error over ``sample_points``: the L2 norm of the error on the unit box up to quadrature."""
-    x = sample_points(problem.domain, per_axis)
-    return float(np.sqrt(np.mean((solution.evaluate(x, t) - problem.exact(x, t)) ** 2)))
-
-
-def orders(errors: list[float], hs: list[float]) -> np.ndarray:
-    return np.diff(np.log(errors)) / np.diff(np.log(hs))
+def l2_error(problem: Problem, per_axis: int) -> Callable[[Run], float]:
+    """RMS error over ``sample_points`` at the last output time: the L2 norm of the error on the
+    unit box up to quadrature (an ``error`` for ``support.convergence``)."""
+    x, t = sample_points(problem.domain, per_axis), problem.output_times[-1]
+    return lambda r: float(np.sqrt(np.mean((r.solution.evaluate(x, t) - problem.exact(x, t)) ** 2)))
 
 
 # -- problems with exact solutions ------------------------------------------------------------
@@ -77,22 +75,6 @@ def polynomial_problem(dim: int, degree: int, k: float = 2.0, c: float = 3.0, di
     return Problem(
         name=f"poly{dim}d-p{degree}", domain=box, material=Material(k, c), boundary=boundary,
         initial=lambda x, t: exact(x, 0.0), output_times=(0.05, 0.1), source=c * 3.0 - k * laplace, exact=exact,
-    )
-
-
-def sine_problem(dim: int, t_end: float = 0.1) -> Problem:
-    """T = exp(-dim pi^2 t) prod sin(pi x_d): the decaying first mode, zero Dirichlet data."""
-    box = Box((0.0,) * dim, (1.0,) * dim)
-
-    def exact(x, t):
-        x = np.asarray(x, dtype=float).reshape(dim, -1)
-        return np.exp(-dim * np.pi**2 * t) * np.prod(np.sin(np.pi * x), axis=0)
-
-    sides = box.sides
-    return Problem(
-        name=f"sine{dim}d", domain=box, material=Material(1.0, 1.0),
-        boundary={s: Dirichlet(0.0) for s in sides}, initial=lambda x, t: exact(x, 0.0),
-        output_times=(t_end,), exact=exact, probes={"centre": (0.5,) * dim},
     )
 
 
@@ -123,7 +105,7 @@ def test_bad_parameters_are_one_clear_error():
 def test_polynomials_of_the_degree_are_exact(dim, cell, degree, dirichlet):
     problem = polynomial_problem(dim, degree, dirichlet=dirichlet)
     for theta in (1.0, 0.5):
-        sol = run(problem, 5, degree=degree, cell=cell, dt=0.01, theta=theta)
+        sol = run(problem, 5, degree=degree, cell=cell, dt=0.01, theta=theta).solution
         for t in problem.output_times:
             err = np.max(np.abs(sol.at(t) - problem.exact(sol.points, t)))
             # the exact solution lies in the discrete space for all times: only rounding is left
@@ -160,7 +142,7 @@ def time_dependent_problem(k: float = 2.0, c: float = 0.5, nonlinear: bool = Fal
                                                     ("quadrilateral", 0.5, True)])
 def test_time_dependent_data_are_exact(cell, theta, nonlinear):
     problem = time_dependent_problem(nonlinear=nonlinear)
-    sol = run(problem, 5, degree=2, cell=cell, theta=theta, dt=0.01)
+    sol = run(problem, 5, degree=2, cell=cell, theta=theta, dt=0.01).solution
     for t in problem.output_times:
         # loads and lifting renewed every step; T in the space and linear in t: rounding only
         assert np.max(np.abs(sol.at(t) - problem.exact(sol.points, t))) < 1e-10
@@ -168,7 +150,7 @@ def test_time_dependent_data_are_exact(cell, theta, nonlinear):
 
 def test_counters_and_points():
     problem = polynomial_problem(2, 1)
-    sol = run(problem, 6, dt=0.025)
+    sol = run(problem, 6, dt=0.025).solution
     assert sol.points.shape == (2, 36) and sol.counters["dofs"] == 36  # P1: one DOF per vertex, no ghosts
     assert sol.counters["steps"] == 4  # 0.05 / 0.025 + 0.05 / 0.025
     assert sol.counters["cells"] == 25 and sol.counters["factorizations"] == 1  # one factorisation per dt
@@ -178,46 +160,38 @@ def test_counters_and_points():
 @pytest.mark.parametrize("degree, expected", [(1, 2.0), (2, 3.0)])
 def test_spatial_order_1d(degree, expected):
     problem = sine_problem(1)
-    hs, errs = [], []
-    for n in (9, 17, 33):
-        sol = run(problem, n, degree=degree, theta=0.5, dt=2e-5 if degree == 2 else 1e-4)
-        hs.append(1.0 / (n - 1))
-        errs.append(l2_error(problem, sol, 0.1, 4001))
-    rates = orders(errs, hs)
+    fit, errs = convergence(FemDolfinx, problem, (9, 17, 33), error=l2_error(problem, 4001), degree=degree, theta=0.5,
+                            dt=2e-5 if degree == 2 else 1e-4)
+    rates = np.array(fit.pairwise)
     # the L2 order of Lagrange P_k is k + 1; 0.1 allows the pre-asymptotic first pair
-    assert np.all(np.abs(rates - expected) < 0.1), rates
+    assert rates.size == 2 and np.all(np.abs(rates - expected) < 0.1), (errs, rates)
 
 
 @pytest.mark.parametrize("degree, expected", [(1, 2.0), (2, 3.0)])
 def test_spatial_order_2d_quadrilaterals(degree, expected):
     problem = sine_problem(2, t_end=0.05)
-    hs, errs = [], []
-    for n in (5, 9, 17):
-        sol = run(problem, n, degree=degree, theta=0.5, dt=1e-4 if degree == 2 else 5e-4)
-        hs.append(1.0 / (n - 1))
-        errs.append(l2_error(problem, sol, 0.05, 120))
-    rates = orders(errs, hs)
+    fit, errs = convergence(FemDolfinx, problem, (5, 9, 17), error=l2_error(problem, 120), degree=degree, theta=0.5,
+                            dt=1e-4 if degree == 2 else 5e-4)
+    rates = np.array(fit.pairwise)
     # L2 order k + 1 of Q_k; coarse meshes, so 0.15 for the pre-asymptotic range
-    assert np.all(np.abs(rates - expected) < 0.15), rates
+    assert rates.size == 2 and np.all(np.abs(rates - expected) < 0.15), (errs, rates)
 
 
 @pytest.mark.parametrize("theta, expected", [(1.0, 1.0), (0.5, 2.0)])
 def test_time_order(theta, expected):
-    problem = sine_problem(1)
-    dts = [0.01, 0.005, 0.0025]
-    errs = []
-    for dt in dts:
-        sol = run(problem, 101, degree=2, theta=theta, dt=dt)
-        errs.append(abs(sol.evaluate(np.array([[0.5]]), 0.1)[0] - problem.exact(np.array([[0.5]]), 0.1)[0]))
-    rates = orders(errs, dts)
+    problem, centre = sine_problem(1), np.array([[0.5]])
+    dts = (0.01, 0.005, 0.0025)
+    errs = [abs(run(problem, 101, degree=2, theta=theta, dt=dt).solution.evaluate(centre, 0.1)[0]
+                - problem.exact(centre, 0.1)[0]) for dt in dts]
+    rates = np.array(observed_order(dts, errs).pairwise)
     # backward Euler is first order, Crank-Nicolson second; P2 at 101 nodes keeps the space error ~1e-9
-    assert np.all(np.abs(rates - expected) < 0.1), rates
+    assert rates.size == 2 and np.all(np.abs(rates - expected) < 0.1), (errs, rates)
 
 
 def test_cg_matches_lu():
     problem = polynomial_problem(2, 2).with_(output_times=(0.05,))
-    lu = run(problem, 9, degree=2, dt=0.01)
-    cg = run(problem, 9, degree=2, dt=0.01, linear_solver="cg", linear_tol=1e-13)
+    lu = run(problem, 9, degree=2, dt=0.01).solution
+    cg = run(problem, 9, degree=2, dt=0.01, linear_solver="cg", linear_tol=1e-13).solution
     # CG to a relative residual of 1e-13 on a system of condition ~1e2: agreement to ~1e-11
     assert np.max(np.abs(cg.values - lu.values)) < 1e-9
 
@@ -257,10 +231,8 @@ def test_same_values_as_fem_skfem(dim, cell, degree, theta, startup):
     FemSkfem = _skfem_or_skip()
     problem = _mixed_problem(dim)
     params = dict(degree=degree, cell=cell, theta=theta, dt=0.002, startup_steps=startup)
-    ours = run(problem, 9, **params)
-    other = FemSkfem()
-    other.setup(problem, 9, **params)
-    theirs = other.solve()
+    ours = run(problem, 9, **params).solution
+    theirs = run_solver(FemSkfem, problem, 9, **params).solution
     # match the DOFs by their coordinates
     key = lambda p: np.lexsort(np.round(p, 12)[::-1])  # noqa: E731
     a, b = key(ours.points), key(theirs.points)
@@ -277,10 +249,8 @@ def test_same_newton_solution_as_fem_skfem(theta, startup):
     problem = Problem(name="k=1+T+T^2", domain=Box((0.0,), (1.0,)), material=Material(lambda T: 1.0 + T + T**2),
                       boundary={"left": Dirichlet(0.0), "right": Dirichlet(1.0)}, initial=0.0,
                       output_times=(0.01, 0.05))
-    ours = run(problem, 21, theta=theta, dt=1e-3, startup_steps=startup)
-    other = FemSkfem()
-    other.setup(problem, 21, theta=theta, dt=1e-3, startup_steps=startup)
-    theirs = other.solve()
+    ours = run(problem, 21, theta=theta, dt=1e-3, startup_steps=startup).solution
+    theirs = run_solver(FemSkfem, problem, 21, theta=theta, dt=1e-3, startup_steps=startup).solution
     a, b = np.argsort(ours.points[0]), np.argsort(theirs.points[0])
     # Newton updates below 1e-10 in both: the converged iterates agree far below that
     assert np.max(np.abs(ours.values[:, a] - theirs.values[:, b])) < 1e-10
@@ -299,7 +269,7 @@ def kirchhoff_problem(t_end: float = 3.0) -> Problem:
 
 def test_newton_converges_to_the_closed_form_steady_state():
     problem = kirchhoff_problem()
-    sol = run(problem, 21, degree=2, dt=0.02)
+    sol = run(problem, 21, degree=2, dt=0.02).solution
     x = np.linspace(0.0, 1.0, 201)[None]
     steady = np.sqrt(1.0 + 3.0 * x[0]) - 1.0
     # P2 at 21 nodes: the steady error is O(h^3) ~ 1e-6; t = 3 is steady to exp(-3 pi^2) ~ 1e-13
@@ -318,7 +288,7 @@ def test_paper_nonlinear_cases_reach_the_closed_form_steady_state(case):
     except Exception as exc:
         pytest.skip(f"cases.nonlinear not available: {exc}")
     problem = problem.with_(output_times=(10.0,))  # steady to exp(-pi^2 k_min 10) < 1e-12
-    sol = run(problem, 161, dt=0.05)
+    sol = run(problem, 161, dt=0.05).solution
     steady = problem.info["steady"](sol.points)
     # the issue's check: P1 at 161 nodes within 1e-4 of the closed form (O(h^2) ~ 4e-5 at worst)
     assert np.max(np.abs(sol.at(10.0) - steady)) < 1e-4
@@ -334,8 +304,8 @@ def test_linear_problem_through_newton_equals_the_linear_path():
     """A k(T) that is a constant written as a callable takes the Newton path: same numbers."""
     base = _mixed_problem(1)
     nonlin = base.with_(material=Material(lambda T: 1.3 + 0.0 * T, base.material.heat_capacity))
-    a = run(base, 9, degree=2, theta=0.5, dt=0.002)
-    b = run(nonlin, 9, degree=2, theta=0.5, dt=0.002)
+    a = run(base, 9, degree=2, theta=0.5, dt=0.002).solution
+    b = run(nonlin, 9, degree=2, theta=0.5, dt=0.002).solution
     # Newton on a linear residual: one step to the LU solution, then the update is ~1e-16
     assert np.max(np.abs(a.values - b.values)) < 1e-10
     assert b.counters["nonlinear_iterations"] <= 2 * b.counters["steps"]
@@ -361,7 +331,7 @@ def mpi_cases() -> list[dict]:
         (_mixed_problem(2), 9, dict(degree=2, cell="triangle", theta=0.5, dt=0.002)),
         (kirchhoff_problem(0.2), 21, dict(degree=2, theta=0.5, dt=0.01)),
     ]:
-        sol = run(problem, resolution, **params)
+        sol = run(problem, resolution, **params).solution
         x = sample_points(problem.domain, 6)
         t = problem.output_times[-1]
         out.append({"probe": sol.evaluate(x, t).tolist(), "points": sol.points.tolist(), "values": sol.values.tolist(),
@@ -460,14 +430,14 @@ def test_bdf_coefficients_differentiate_polynomials_of_their_order_exactly():
 def test_graded_bdf_reaches_its_order_in_time(order):
     problem = sine_problem(1)
     errs = []
-    ratios = [0.05, 0.025]
+    ratios = (0.05, 0.025)
     for ratio in ratios:
-        s = GradedBdf()
-        s.setup(problem, 161, order=order, degree=2)
+        s = GradedBdf(degree=2)
+        s.setup(problem, 161, order=order)  # the BDF order is GradedBdf's setup argument, not a parameter
         values, counters = s.solve_at(graded_times(problem.output_times, ratio, 1e-6))
         assert counters["nonlinear_iterations"] >= counters["steps"]  # a Newton solve in every step
         errs.append(np.max(np.abs(values[-1] - problem.exact(s.x_local[:, : s.n_owned], 0.1))))
-    rate = np.log(errs[0] / errs[1]) / np.log(ratios[0] / ratios[1])
+    rate = observed_order(ratios, errs).alpha  # the order in the step, whose size scales with the ratio r
     # BDF_q is of order q in the step; the constant depends on the step ratio e^r too, which costs
     # O(r) of the rate (measured 1.95, 2.90, 3.82); the P2 space error at 161 nodes is ~1e-10
     assert abs(rate - order) < 0.2, (errs, rate)
