@@ -287,7 +287,7 @@ def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame) 
         name = f"{_slug(problem)}_profile_{_slug(line)}.png"
         plots.profile_figure(problem, line, g.assign(label=g["label"] + " N=" + g["resolution"].astype(str)), out / name)
         lines += [f"![{problem} along {line}]({name})", ""]
-    conv = seed_medians(ok)
+    conv = seed_medians(ok.assign(output_times=ok["output_times"].fillna("")), by=("output_times",))
     multi = conv.groupby("label")["resolution"].nunique()
     conv = conv[conv["label"].isin(multi[multi > 1].index)]
     if not conv.empty:
@@ -305,19 +305,34 @@ def seed_medians(runs: pd.DataFrame, error: str = "max_error", by: Sequence[str]
     error_lo, error_hi, seeds, label``."""
     if runs.empty:
         return runs.assign(error_lo=[], error_hi=[], seeds=[])
-    seedless = [json.dumps({k: v for k, v in parse_params(p).items() if k != "seed"}, sort_keys=True)
-                for p in runs["params"]]
-    r = runs.assign(params=seedless, _err=runs[error].astype(float))
+    parsed = [parse_params(p) for p in runs["params"]]
+    seedless = [json.dumps({k: v for k, v in d.items() if k != "seed"}, sort_keys=True) for d in parsed]
+    r = runs.assign(params=seedless, _err=runs[error].astype(float),
+                    _seed=[json.dumps(d.get("seed")) for d in parsed])
     if "expected_order" not in r:
         r["expected_order"] = np.nan
     agg = (r.groupby(["problem", "solver", "params", *by, "resolution"], sort=False, dropna=False)
            .agg(dx=("dx", "first"), expected_order=("expected_order", "first"), err=("_err", "median"),
-                error_lo=("_err", "min"), error_hi=("_err", "max"), seeds=("_err", "size"))
+                error_lo=("_err", "min"), error_hi=("_err", "max"), seeds=("_seed", "nunique"))
            .reset_index().rename(columns={"err": error}))
-    agg["label"] = run_labels(agg)
+    agg["label"] = run_labels(agg) + _variant_suffix(agg, by)
     many = agg.groupby("label")["seeds"].transform("max")
     agg.loc[many > 1, "label"] = agg["label"] + ", median of " + many.astype(str) + " seeds"
     return agg
+
+
+def _variant_suffix(table: pd.DataFrame, by: Sequence[str]) -> pd.Series:
+    """``", to t = 0.5"`` where the runs of one problem and solver have several output-time sets
+    (and ``", col=value"`` for other ``by`` columns that vary), else ``""``."""
+    suffix = pd.Series("", index=table.index, dtype=object)
+    for col in by:
+        varies = table.groupby(["problem", "solver"], sort=False)[col].transform("nunique") > 1
+        if col == "output_times":
+            text = table[col].map(lambda v: f", to t = {json.loads(v)[-1]:g}" if isinstance(v, str) and v else "")
+        else:
+            text = ", " + col + "=" + table[col].astype(str)
+        suffix[varies] += text[varies]
+    return suffix
 
 
 def _machine_section(runs: pd.DataFrame) -> list[str]:
