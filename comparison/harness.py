@@ -154,6 +154,10 @@ def run_job(job: Job) -> RunResult:
     start = time.perf_counter()
     try:
         solver = cls(**job.params)  # the parameters are bound here, once
+        missing = cls.missing_features(problem)
+        if missing:
+            row.update(status="skipped", message=f"{job.solver} does not support {', '.join(missing)}")
+            return RunResult(row, values)
         supported, reason = solver.supports(problem)
         if not supported:
             row.update(status="skipped", message=reason or "not supported")

@@ -326,6 +326,14 @@ class Problem:
         return self.material.is_linear
 
     @property
+    def features(self) -> frozenset[str]:
+        """What this problem needs of a solver beyond Dirichlet and Neumann data, k(T) and a
+        source on a box: ``"convection"``, ``"radiation"``, ``"flux-sum"`` (several flux
+        conditions on one part), ``"k(x)"``, ``"heat-capacity(x)"``, ``"regions"``, and
+        ``"domain:<kind>"`` for a domain other than a box."""
+        return frozenset()
+
+    @property
     def t_end(self) -> float:
         """The last output time."""
         return self.output_times[-1]

@@ -46,6 +46,11 @@ class Solver(ABC):
 
     name: ClassVar[str] = ""
     parameters: ClassVar[dict[str, Any]] = {}
+    #: What this solver can do beyond Dirichlet and Neumann data, k(T) and a source on a box
+    #: (names of :attr:`Problem.features <comparison.problem.Problem.features>`: ``"convection"``,
+    #: ``"radiation"``, ``"k(x)"``, ...). A problem with a feature not listed is skipped, with the
+    #: feature named, before :meth:`supports` is asked.
+    features: ClassVar[frozenset[str]] = frozenset()
     choices: ClassVar[dict[str, tuple[Any, ...]]] = {}
     requires: ClassVar[tuple[str, ...]] = ()
     family: ClassVar[str] = ""
@@ -107,6 +112,11 @@ class Solver(ABC):
     def given(self, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """The bound parameters, or a variant of them with ``params`` applied (not bound)."""
         return self.params if params is None else self.resolve({**self.params, **dict(params)})
+
+    @classmethod
+    def missing_features(cls, problem: Problem) -> tuple[str, ...]:
+        """The features of ``problem`` this solver does not support, sorted (empty: none)."""
+        return tuple(sorted(problem.features - cls.features))
 
     # -- the method ------------------------------------------------------------------
     @abstractmethod
