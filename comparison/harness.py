@@ -304,7 +304,7 @@ def run_study(
         solvers = [solvers]
     if isinstance(resolutions, (int, np.integer)):
         resolutions = [int(resolutions)]
-    check_executor(executor)
+    check_executor(executor, workers, scheduler)
     jobs = make_jobs(problems, solvers, resolutions, params, missing=missing, timeout=timeout,
                      line_samples=line_samples)
     root = _is_root()
