@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,10 +22,28 @@ if TYPE_CHECKING:
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
 
 
 class InputError(Exception):
     """Bad command-line input; the message is the whole story."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C during a study: the runs finished so far are in ``store``."""
+
+    def __init__(self, store: Path) -> None:
+        super().__init__(str(store))
+        self.store = store
+
+
+@contextmanager
+def _interruptible(store: Path) -> Iterator[None]:
+    """Turn Ctrl-C into :class:`Interrupted`, naming the store that keeps the finished runs."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        raise Interrupted(store) from None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -228,9 +247,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     root = _mpi_rank() == 0
     if root:
         out.mkdir(parents=True, exist_ok=True)
-    study = run_study([problem], solvers, resolutions, params, executor=args.executor,
-                      store=out / "results.sqlite" if root else None, scheduler=args.scheduler, workers=args.workers,
-                      timeout=args.timeout, progress=not args.no_progress)
+    with _interruptible(out / "results.sqlite"):
+        study = run_study([problem], solvers, resolutions, params, executor=args.executor,
+                          store=out / "results.sqlite" if root else None, scheduler=args.scheduler,
+                          workers=args.workers, timeout=args.timeout, progress=not args.no_progress)
     if not root:
         return 0
     report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
@@ -245,7 +265,7 @@ def cmd_run_all(args: argparse.Namespace) -> int:
     spec = load_study(args.study, quick=args.quick)  # refuses an unregistered report writer, before anything
     out = Path(args.out or spec.out or f"results/{spec.name}")
     out.mkdir(parents=True, exist_ok=True)
-    with Store(out / "results.sqlite") as store:
+    with Store(out / "results.sqlite") as store, _interruptible(store.path):
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
                                progress=not args.no_progress, workers=args.workers)
         title = spec.title + (" (quick)" if args.quick else "")
@@ -353,9 +373,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (InputError, UnknownNameError, ParameterError, StudyInputError) as exc:
         print(f"heatbench: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Interrupted as exc:
+        print(f"heatbench: interrupted; the finished runs are kept in {exc.store} (the same command resumes)",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
-        print("heatbench: interrupted; finished runs are kept in results.sqlite", file=sys.stderr)
-        return 130
+        print("heatbench: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception as exc:  # anything else: one line, and a non-zero exit
         print(f"heatbench: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -5,13 +5,23 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
 from heatbench_toyplugin import ToyFD, toy_decay
 
 from comparison import run_study
+from comparison.executors import PARENT_POLL_S
+from comparison.store import Store
+
+PLUGIN = Path(__file__).parent / "plugin"
 
 
 class Exits(ToyFD):
@@ -64,3 +74,111 @@ def test_a_dying_dask_worker_marks_only_its_own_run():
     status = {(r.solver, r.resolution): r.status for r in study.runs.itertuples()}
     assert status == {("exits", 11): "crashed", ("exits", 21): "crashed", ("toy-fd", 11): "ok", ("toy-fd", 21): "ok"}
     assert all("worker process died" in m for m in study.runs.loc[study.runs["status"] == "crashed", "message"])
+
+
+# -- Ctrl-C: prompt, one line, exit 130, finished runs kept, no process left behind ---------------
+SLOW_PLUGIN = '''
+import time
+from heatbench_toyplugin import ToyFD
+
+
+class Slow(ToyFD):
+    """N = 5 finishes at once; every other resolution sleeps for two minutes."""
+
+    name = "slow-toy"
+
+    def solve(self):
+        if self.x.size != 5:
+            time.sleep(120)
+        return super().solve()
+'''
+
+
+def plugin_site(tmp: Path) -> Path:
+    """A site folder with the toy plugin and a slow solver, registered by entry points."""
+    site = tmp / "site"
+    info = site / "slowtoy-0.1.dist-info"
+    info.mkdir(parents=True)
+    shutil.copy(PLUGIN / "heatbench_toyplugin.py", site)
+    (site / "slowtoy.py").write_text(SLOW_PLUGIN)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: slowtoy\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[heatbench.solvers]\nslow-toy = slowtoy:Slow\n\n"
+                                           "[heatbench.problems]\ntoy-decay = heatbench_toyplugin:toy_decay\n")
+    return site
+
+
+def processes_with(marker: str) -> list[int]:
+    """The processes whose environment holds ``marker`` (children inherit it)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if marker.encode() in (d / "environ").read_bytes():
+                    found.append(int(d.name))
+            except OSError:
+                continue
+    return found
+
+
+def start_slow_study(tmp: Path, marker: str) -> tuple[subprocess.Popen, Path]:
+    """``heatbench run`` with the process executor on four slow toy runs, in its own session;
+    returns once the first run (N = 5) is in the store."""
+    key, value = marker.split("=")
+    env = {**os.environ, "PYTHONPATH": str(plugin_site(tmp)), key: value}
+    db = tmp / "out" / "results.sqlite"
+    proc = subprocess.Popen([sys.executable, "-m", "comparison.cli", "run", "toy-decay", "--solver", "slow-toy",
+                             "-n", "5", "7", "9", "11", "--executor", "process", "--workers", "2", "--out",
+                             str(db.parent), "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if db.exists():
+            with Store(db) as s:
+                if len(s) >= 1:
+                    break
+        time.sleep(0.1)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(0.3)  # the other worker is well into its two-minute run
+    return proc, db
+
+
+needs_proc = pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")
+
+
+@needs_proc
+def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_path):
+    marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
+    proc, db = start_slow_study(tmp_path, marker)
+    try:
+        sent = time.time()
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends on Ctrl-C: the whole group
+        stdout, stderr = proc.communicate(timeout=30)
+        stopped = time.time() - sent
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert stopped < 10  # promptly: not after the queued runs
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "interrupted" in lines[0] and str(db) in lines[0], stderr
+    with Store(db) as s:
+        runs = s.runs()
+    assert list(runs["resolution"]) == [5] and list(runs["status"]) == ["ok"]
+    time.sleep(PARENT_POLL_S + 0.5)
+    assert processes_with(marker) == []  # no worker, no resource tracker
+
+
+@needs_proc
+def test_workers_die_with_a_killed_parent(tmp_path):
+    marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
+    proc, db = start_slow_study(tmp_path, marker)
+    assert len(processes_with(marker)) >= 3  # the parent, two workers (and the resource tracker)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    deadline = time.time() + 10 * PARENT_POLL_S
+    while processes_with(marker) and time.time() < deadline:
+        time.sleep(0.1)
+    assert processes_with(marker) == []  # each worker saw its parent gone; the tracker followed
+    with Store(db) as s:
+        assert list(s.runs()["status"]) == ["ok"]  # the finished run is kept
