@@ -180,6 +180,9 @@ def run_job(job: Job) -> RunResult:
     except Exception as exc:  # the run failed; the study goes on
         row.update(status="error", message=_one_line(exc), total_s=time.perf_counter() - start)
         return RunResult(row, values)
+    if not isinstance(solution, Solution):
+        row.update(status="error", message=f"{job.solver}: solve() returned {_describe(solution)}, not a Solution")
+        return RunResult(row, values)
     row["n_points"] = int(solution.n_points)
     row["steps"] = solution.counters.get("steps")
     row["counters"] = json.dumps(solution.counters, sort_keys=True, default=json_default)
@@ -196,6 +199,14 @@ def run_job(job: Job) -> RunResult:
     except Exception as exc:
         row.update(status="error", message=f"measuring the solution failed: {_one_line(exc)}")
     return RunResult(row, values, fields)
+
+
+def _describe(obj: Any) -> str:
+    """``None``, or ``a tuple`` / ``an ndarray``: what came back instead of a Solution."""
+    if obj is None:
+        return "None"
+    name = type(obj).__name__
+    return f"{'an' if name[:1].lower() in 'aeiou' else 'a'} {name}"
 
 
 def _one_line(exc: BaseException) -> str:

@@ -182,3 +182,29 @@ def test_workers_die_with_a_killed_parent(tmp_path):
     assert processes_with(marker) == []  # each worker saw its parent gone; the tracker followed
     with Store(db) as s:
         assert list(s.runs()["status"]) == ["ok"]  # the finished run is kept
+
+
+# -- a solve() that returns something other than a Solution is an error row -------------------------
+class ReturnsTuple(ToyFD):
+    name = "returns-tuple"
+
+    def solve(self):
+        s = super().solve()
+        return s.points, s.values
+
+
+class ReturnsNone(ToyFD):
+    name = "returns-none"
+
+    def solve(self):
+        return None
+
+
+@pytest.mark.parametrize("executor", ["serial", "process"])
+def test_a_solve_returning_no_solution_is_an_error_row(executor):
+    study = run_study([toy_decay()], [ReturnsTuple, ToyFD, ReturnsNone], [11], executor=executor)
+    rows = study.runs.set_index("solver")
+    assert rows.loc["toy-fd", "status"] == "ok"
+    assert rows.loc["returns-tuple", "status"] == "error"
+    assert rows.loc["returns-tuple", "message"] == "returns-tuple: solve() returned a tuple, not a Solution"
+    assert rows.loc["returns-none", "message"] == "returns-none: solve() returned None, not a Solution"
