@@ -1,13 +1,27 @@
 """heatbench: compare numerical methods for transient heat conduction side by side.
 
-The public API: value objects (:class:`Box`, :class:`Material`, :class:`Dirichlet`,
-:class:`Neumann`, :class:`Problem`), the :class:`Solver` interface and its
+The public API: value objects (:class:`Box`, :class:`Material`, :class:`Region`,
+:class:`Dirichlet`, :class:`Neumann`, :class:`Convection`, :class:`Radiation`,
+:class:`Problem`; :func:`manufactured` builds one from an exact solution), the :class:`Solver` interface and its
 :class:`Solution`, the registry (solvers, problems, references, report writers, studies),
 and :func:`run_study`. The framework names no method, problem or study of its own: they
 come in through the registry's entry points, heatbench's own as any plugin's.
 """
 
-from .problem import Box, Dirichlet, Material, Neumann, Problem, evaluate_field, line_points
+from .manufactured import manufactured
+from .problem import (
+    STEFAN_BOLTZMANN,
+    Box,
+    Convection,
+    Dirichlet,
+    Material,
+    Neumann,
+    Problem,
+    Radiation,
+    Region,
+    evaluate_field,
+    line_points,
+)
 from .registry import (
     get_problem,
     get_reference,
@@ -29,12 +43,16 @@ from .solver import ParameterError, Solver
 __version__ = "0.1.0"
 
 __all__ = [
+    "STEFAN_BOLTZMANN",
     "Box",
+    "Convection",
     "Dirichlet",
     "Material",
     "Neumann",
     "ParameterError",
     "Problem",
+    "Radiation",
+    "Region",
     "Solution",
     "Solver",
     "Study",
@@ -48,6 +66,7 @@ __all__ = [
     "list_reports",
     "list_solvers",
     "list_studies",
+    "manufactured",
     "register_problem",
     "register_reference",
     "register_report",

@@ -7,7 +7,8 @@ from one process to the next. :func:`identity` builds it recursively:
 * numbers, strings and ``None`` by their (exact, round-tripping) ``repr``; numpy arrays by
   dtype, shape and a hash of their bytes; containers element by element (dicts in their
   order: the order of a problem's boundary sides decides its corners);
-* dataclass instances (``Box``, ``Material``, ``Dirichlet``, ...) by their class and fields,
+* dataclass instances (``Box``, ``Material``, ``Dirichlet``, ...) by their class and fields
+  (those that take part in equality: a ``compare=False`` field is a cache),
   other objects by their class and attributes (never by a ``repr`` that may hold a memory
   address);
 * functions by their name, source text and compiled code (two lambdas on one source line
@@ -103,7 +104,7 @@ def _identity(v: Any, seen: tuple[int, ...]) -> str:
     cls = type(v)
     name = f"{cls.__module__}.{cls.__qualname__}"
     if dataclasses.is_dataclass(v):
-        state = {f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
+        state = {f.name: getattr(v, f.name) for f in dataclasses.fields(v) if f.compare}  # not caches
     else:
         state = dict(getattr(v, "__dict__", {}))
     call = next((vars(k)["__call__"] for k in cls.__mro__ if "__call__" in vars(k)), None)
