@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from . import metrics, plots
+from .records import STATUSES
 
 TIMING_COLUMNS = ("setup_s", "solve_s", "jit_s", "total_s")
 
@@ -170,8 +171,7 @@ def write_report(
 
 def _summary(runs: pd.DataFrame, conv: pd.DataFrame) -> list[str]:
     counts = runs["status"].value_counts()
-    parts = ", ".join(f"{int(counts[s])} {s}" for s in ("ok", "skipped", "unavailable", "error", "diverged", "timeout")
-                      if s in counts)
+    parts = ", ".join(f"{int(counts[s])} {s}" for s in STATUSES if s in counts) or "none"
     lines = ["## Summary", "", f"{len(runs)} runs: {parts}.", ""]
     if not conv.empty:
         verdicts = conv["verdict"].value_counts()

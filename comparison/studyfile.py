@@ -31,7 +31,7 @@ from typing import Any
 import pandas as pd
 
 from .harness import Study, run_study
-from .records import EXTRA_RUN_COLUMNS, RUN_COLUMNS, StudyInputError
+from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS, RunResult, StudyInputError
 from .registry import get_problem, get_report, list_studies
 from .solver import ParameterError
 from .store import Store
@@ -171,16 +171,23 @@ def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", sche
                               scheduler=scheduler, timeout=g.timeout, progress=progress, missing="record",
                               workers=workers)
             except (ParameterError, StudyInputError) as exc:
-                runs.append(_failed_rows(problem.name, solver, g.resolutions, f"bad study input: {exc}"))
+                failed = _failed_rows(problem.name, solver, g.resolutions, f"bad study input: {exc}")
+                for row in failed.to_dict("records"):  # kept, so that `heatbench report` shows them too
+                    store.save(str(row["run_id"]), RunResult(row, []))
+                runs.append(failed)
                 continue
             runs.append(s.runs)
             values.append(s.values)
-    r = pd.concat([x for x in runs if not x.empty], ignore_index=True) if runs else pd.DataFrame(
-        columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
-    v = pd.concat([x for x in values if not x.empty], ignore_index=True) if values else pd.DataFrame()
-    r = r.drop_duplicates("run_id")
-    v = v.drop_duplicates()
+    r = _concat(runs, RUN_COLUMNS + EXTRA_RUN_COLUMNS).drop_duplicates("run_id")
+    v = _concat(values, VALUE_COLUMNS + EXTRA_VALUE_COLUMNS).drop_duplicates()
     return Study(r, v, store)
+
+
+def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    """The frames one below the other; the empty table with ``columns`` when none has a row
+    (a study whose every run failed has runs but no values)."""
+    full = [x for x in frames if not x.empty]
+    return pd.concat(full, ignore_index=True) if full else pd.DataFrame(columns=columns)
 
 
 def _failed_rows(problem: str, solver: str, resolutions: tuple[int, ...], message: str) -> pd.DataFrame:

@@ -14,6 +14,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from heatbench_toyplugin import ToyFD, toy_decay
 
@@ -208,3 +209,46 @@ def test_a_solve_returning_no_solution_is_an_error_row(executor):
     assert rows.loc["returns-tuple", "status"] == "error"
     assert rows.loc["returns-tuple", "message"] == "returns-tuple: solve() returned a tuple, not a Solution"
     assert rows.loc["returns-none", "message"] == "returns-none: solve() returned None, not a Solution"
+
+
+# -- a study whose runs all fail still writes its report, saying what failed --------------------------
+ALL_FAIL_STUDY = """
+title = "every run fails"
+[[group]]
+name = "too-short"
+problem = "slab-1d"
+solvers = ["fem-skfem"]
+resolutions = [5, 7]
+timeout = 0.001
+[[group]]
+name = "bad-parameter"
+problem = "slab-1d"
+solvers = ["fem-skfem"]
+resolutions = [5]
+params = { fem-skfem = { theta = 3 } }
+[[group]]
+name = "not-installed"
+problem = "slab-1d"
+solvers = ["no-such-solver"]
+resolutions = [5]
+"""
+
+
+def test_a_study_whose_runs_all_fail_writes_its_report(tmp_path, capsys):
+    from comparison.cli import main
+
+    study = tmp_path / "fails.toml"
+    study.write_text(ALL_FAIL_STUDY)
+    out = tmp_path / "out"
+    assert main(["run-all", "--study", str(study), "--out", str(out), "--no-progress"]) == 0
+    assert "4 runs (2 timeout, 1 error, 1 unavailable)" in capsys.readouterr().out
+    text = (out / "report.md").read_text()
+    assert "4 runs: 1 unavailable, 1 error, 2 timeout." in text
+    assert text.count("run exceeded its time limit of 0.001 s") == 2
+    assert "theta=3.0 must lie in [0, 1]" in text and "unknown solver 'no-such-solver'" in text
+    runs = pd.read_csv(out / "runs.csv")
+    assert sorted(runs["status"]) == ["error", "timeout", "timeout", "unavailable"]
+    assert pd.read_csv(out / "values.csv").empty
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0  # and `report` rewrites it from the store
+    assert (out / "report.md").read_text() == text
