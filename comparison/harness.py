@@ -337,6 +337,9 @@ def run_study(
         else:
             todo.append(i)
 
+    if db is not None and db.unreadable:
+        print(f"heatbench: note: {len(db.unreadable)} stored run(s) in {db.path} could not be read and are "
+              "computed again", file=sys.stderr)
     bar = _progress(len(jobs), len(jobs) - len(todo), progress and root)
 
     def finish(i: int, result: RunResult) -> None:

@@ -252,3 +252,70 @@ def test_a_study_whose_runs_all_fail_writes_its_report(tmp_path, capsys):
     (out / "report.md").unlink()
     assert main(["report", str(out)]) == 0  # and `report` rewrites it from the store
     assert (out / "report.md").read_text() == text
+
+
+# -- a corrupt store: one clear error naming it; a garbled row: only that run again -------------------
+def _garbage(db: Path) -> None:
+    db.write_bytes(os.urandom(8192))
+
+
+def _truncated(db: Path) -> None:
+    with db.open("r+b") as f:
+        f.truncate(db.stat().st_size // 2)
+
+
+@pytest.mark.parametrize("damage", [_garbage, _truncated])
+def test_a_damaged_store_is_one_clear_error_naming_it(damage, tmp_path, capsys):
+    from comparison.cli import main
+
+    out = tmp_path / "out"
+    args = ["run", "slab-1d", "-s", "fem-skfem", "-n", "5", "7", "9", "--times", "0.01", "--out", str(out),
+            "--no-progress"]
+    assert main(args) == 0
+    capsys.readouterr()
+    for f in out.glob("results.sqlite-*"):  # the WAL is checkpointed when the store closes
+        f.unlink()
+    db = out / "results.sqlite"
+    damage(db)
+    for cmd in (args, ["report", str(out)]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1, err
+        assert f"the results store {str(db)!r} is damaged" in err and "delete it to start afresh" in err
+
+
+def _garble(db: Path, table: str, key: str) -> None:
+    import sqlite3
+
+    with sqlite3.connect(db) as con:
+        con.execute(f"UPDATE {table} SET {'row' if table == 'runs' else 'rows'} = '{{\"status\": \"ok\", ' "
+                    "WHERE key = ?", (key,))
+
+
+def test_a_garbled_row_is_computed_again_and_nothing_else(tmp_path, capsys, monkeypatch):
+    db = tmp_path / "results.sqlite"
+    first = run_study([toy_decay()], [ToyFD], [11, 21, 41], store=db)
+    ids = dict(zip(first.runs["resolution"], first.runs["run_id"]))
+    _garble(db, "runs", ids[21])
+    _garble(db, "run_values", ids[41])
+    with Store(db) as s:
+        assert sorted(s.runs()["resolution"]) == [11, 41]  # the readable rows are still read
+    solved = []
+    orig = ToyFD.solve
+
+    def counting(self):
+        solved.append(self.x.size)
+        return orig(self)
+
+    monkeypatch.setattr(ToyFD, "solve", counting)
+    again = run_study([toy_decay()], [ToyFD], [11, 21, 41], store=db)
+    assert sorted(solved) == [21, 41]  # only the unreadable runs
+    assert "2 stored run(s)" in capsys.readouterr().err
+    a = first.values.sort_values(["run_id", "t", "kind", "probe", "s"], na_position="first")["value"].to_numpy()
+    b = again.values.sort_values(["run_id", "t", "kind", "probe", "s"], na_position="first")["value"].to_numpy()
+    np.testing.assert_array_equal(a, b)  # the same runs, the same numbers
+    with Store(db) as s:
+        assert sorted(s.runs()["resolution"]) == [11, 21, 41] and not s.unreadable  # repaired
+    solved.clear()
+    run_study([toy_decay()], [ToyFD], [11, 21, 41], store=db)
+    assert solved == []
