@@ -8,6 +8,7 @@ and :func:`run_study`. The framework names no method, problem or study of its ow
 come in through the registry's entry points, heatbench's own as any plugin's.
 """
 
+from .geometry import Annulus, Disk, GmshDomain, Polygon
 from .manufactured import manufactured
 from .problem import (
     STEFAN_BOLTZMANN,
@@ -44,12 +45,16 @@ __version__ = "0.1.0"
 
 __all__ = [
     "STEFAN_BOLTZMANN",
+    "Annulus",
     "Box",
     "Convection",
     "Dirichlet",
+    "Disk",
+    "GmshDomain",
     "Material",
     "Neumann",
     "ParameterError",
+    "Polygon",
     "Problem",
     "Radiation",
     "Region",

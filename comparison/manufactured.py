@@ -22,7 +22,6 @@ import numpy as np
 
 from .problem import (
     STEFAN_BOLTZMANN,
-    Box,
     Convection,
     Dirichlet,
     FloatArray,
@@ -35,11 +34,14 @@ from .problem import (
 #: The boundary kinds :func:`manufactured` derives data for.
 KINDS = ("dirichlet", "neumann", "convection", "radiation")
 _COORDS = ("x", "y", "z")
+#: The outward normal's components in a boundary datum's expression.
+_NORMAL = ("nx", "ny", "nz")
 
 
 @dataclass(frozen=True)
 class SympyField:
-    """A field given by a sympy expression in ``x, y, z`` (up to ``dim``), ``t`` and ``T``.
+    """A field given by a sympy expression in ``x, y, z`` (up to ``dim``), ``t`` and ``T``, and on
+    a boundary part also ``nx, ny, nz``: the outward normal of ``part`` of ``domain`` at the point.
 
     Called as ``f(x, t)`` (``x`` of shape ``(dim, n)``), ``f(x)`` for a field of space only, or
     ``f(x, T)`` / ``f(T)`` for a conductivity (``args`` says which), returning shape ``(n,)``.
@@ -48,6 +50,8 @@ class SympyField:
     expression: str
     dim: int
     args: tuple[str, ...] = ("x", "t")
+    domain: Any = None
+    part: str | None = None
     _compiled: list[Any] = field(default_factory=list, init=False, repr=False, compare=False)
 
     @property
@@ -59,7 +63,8 @@ class SympyField:
         if not self._compiled:
             import sympy as sp
 
-            symbols = [sp.Symbol(c) for c in _COORDS[: self.dim]] + [sp.Symbol("t"), sp.Symbol("T")]
+            symbols = ([sp.Symbol(c) for c in _COORDS[: self.dim]] + [sp.Symbol("t"), sp.Symbol("T")]
+                       + [sp.Symbol(c) for c in _NORMAL[: self.dim]])
             self._compiled.append(sp.lambdify(symbols, sp.sympify(self.expression), "numpy"))
         return self._compiled[0]
 
@@ -70,11 +75,14 @@ class SympyField:
         n = x.shape[-1] if x is not None and x.ndim > 1 else (np.size(T) if T is not None else 1)
         coords = [x[i] for i in range(self.dim)] if x is not None else [np.zeros(n)] * self.dim
         t = float(given.get("t", 0.0))
-        v = self._function()(*coords, t, T if T is not None else np.zeros(n))
+        normal = [np.zeros(n)] * self.dim
+        if self.domain is not None and x is not None:
+            normal = list(self.domain.outward_normal(self.part, x.reshape(self.dim, -1)))
+        v = self._function()(*coords, t, T if T is not None else np.zeros(n), *normal)
         return np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
 
     def __getstate__(self) -> dict[str, Any]:  # the compiled function is rebuilt where it is used
-        return {"expression": self.expression, "dim": self.dim, "args": self.args}
+        return {"expression": self.expression, "dim": self.dim, "args": self.args, "domain": self.domain, "part": self.part}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         for k, v in state.items():
@@ -84,7 +92,7 @@ class SympyField:
 
 def manufactured(
     T: Any,
-    domain: Box,
+    domain: Any,
     boundary_kinds: Mapping[str, str | tuple[str, Mapping[str, float]]],
     k: Any = 1,
     heat_capacity: Any = 1,
@@ -100,7 +108,8 @@ def manufactured(
     T
         The exact temperature, a sympy expression or string in ``x`` (``y``, ``z``) and ``t``.
     domain
-        A :class:`~comparison.Box`.
+        A :class:`~comparison.Box`, or a :class:`~comparison.geometry.Disk`, ``Annulus``,
+        ``Polygon`` or ``GmshDomain`` (boundary data then follow the part's outward normal).
     boundary_kinds
         Every boundary part to its kind: ``"dirichlet"`` (``T`` itself), ``"neumann"``
         (``k dT/dn``), ``"convection"`` (``Convection(h, ambient)`` with the ambient derived;
@@ -112,7 +121,8 @@ def manufactured(
     heat_capacity
         ``rho c``: a number, or an expression in ``x``, ``y``, ``z``.
     name, output_times, probes, lines
-        As in :class:`~comparison.Problem`; the probe ``center`` is added at the box's centre.
+        As in :class:`~comparison.Problem`; the probe ``center`` is added at the centre of the
+        bounding box where that lies in the domain.
 
     Raises
     ------
@@ -122,8 +132,6 @@ def manufactured(
     """
     import sympy as sp
 
-    if not isinstance(domain, Box):
-        raise ValueError(f"manufactured: the domain must be a Box for now, got {type(domain).__name__}")
     dim = domain.dim
     X = [sp.Symbol(c) for c in _COORDS[:dim]]
     t, Tsym = sp.Symbol("t"), sp.Symbol("T")
@@ -141,11 +149,11 @@ def manufactured(
         raise ValueError(f"manufactured: say the kind of condition on every part; missing {', '.join(missing)} "
                          f"(kinds: {', '.join(KINDS)})")
     boundary = {}
+    normal = [sp.Symbol(c) for c in _NORMAL[:dim]]
     for side, spec in boundary_kinds.items():
         kind, options = (spec, {}) if isinstance(spec, str) else (spec[0], dict(spec[1]))
-        axis, upper = domain.side_axis(side)
-        q = (1 if upper else -1) * k_at * sp.diff(T_e, X[axis])  # k dT/dn, the heat entering
-        boundary[side] = _condition(side, kind, options, T_e, q, dim)
+        q = k_at * sum(sp.diff(T_e, xi) * ni for xi, ni in zip(X, normal))  # k dT/dn, the heat entering
+        boundary[side] = _condition(side, kind, options, T_e, q, dim, domain)
 
     def field_of(e: Any, args: tuple[str, ...] = ("x", "t")) -> SympyField | float:
         e = sp.sympify(e)
@@ -156,11 +164,12 @@ def manufactured(
     material = Material(conductivity=conductivity, heat_capacity=field_of(c_e, ("x",)),
                         temperature_dependent=bool(k_e.has(Tsym)) if k_args == ("x", "T") else None)
     centre = tuple((lo + up) / 2 for lo, up in zip(domain.lower, domain.upper))
+    auto = {"center": centre} if domain.contains(np.asarray(centre)[:, None])[0] else {}
     exact = SympyField(sp.srepr(T_e), dim)
     return Problem(
         name=name, domain=domain, material=material, boundary=boundary,
         initial=field_of(T_e.subs(t, 0)), output_times=tuple(output_times),
-        source=field_of(source), exact=exact, probes={"center": centre, **dict(probes or {})},
+        source=field_of(source), exact=exact, probes={**auto, **dict(probes or {})},
         lines=dict(lines or {}),
         info={"title": f"manufactured: T = {T_e}, k = {k_e}, rho c = {c_e}",
               "boundary_kinds": {s: (v if isinstance(v, str) else v[0]) for s, v in boundary_kinds.items()}},
@@ -181,12 +190,15 @@ def _expr(value: Any, what: str, allowed: set[Any]) -> Any:
     return e
 
 
-def _condition(side: str, kind: str, options: dict[str, float], T_e: Any, q: Any, dim: int) -> Any:
+def _condition(side: str, kind: str, options: dict[str, float], T_e: Any, q: Any, dim: int, domain: Any) -> Any:
     import sympy as sp
 
     def f(e: Any) -> SympyField | float:
         e = sp.sympify(e)
-        return float(e) if e.is_number else SympyField(sp.srepr(e), dim)
+        if e.is_number:
+            return float(e)
+        on_normal = any(e.has(sp.Symbol(c)) for c in _NORMAL[:dim])
+        return SympyField(sp.srepr(e), dim, domain=domain if on_normal else None, part=side if on_normal else None)
 
     allowed = {"dirichlet": set(), "neumann": set(), "convection": {"h"}, "radiation": {"emissivity", "ambient"}}
     if kind not in allowed:

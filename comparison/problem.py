@@ -21,6 +21,7 @@ Temperature and flux are continuous across the interfaces of regions.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
 from collections.abc import Callable, Mapping
@@ -116,12 +117,19 @@ class Box:
         plane = self.upper[axis] if upper else self.lower[axis]
         return np.abs(x[axis] - plane) <= tol
 
-    def outward_normal(self, side: str) -> FloatArray:
-        """Unit outward normal of ``side``."""
+    def outward_normal(self, side: str, x: npt.ArrayLike | None = None) -> FloatArray:
+        """Unit outward normal of ``side``: shape ``(dim,)``, or ``(dim, n)`` at points ``x``."""
         axis, upper = self.side_axis(side)
         n = np.zeros(self.dim)
         n[axis] = 1.0 if upper else -1.0
-        return n
+        if x is None:
+            return n
+        return np.repeat(n[:, None], np.asarray(x, dtype=float).reshape(self.dim, -1).shape[1], axis=1)
+
+    def check_part(self, part: str) -> None:
+        """Raise naming the valid parts if ``part`` is not a side of this box."""
+        if part not in self.sides:
+            raise ValueError(f"unknown boundary part {part!r} of a {self.dim}D box; its parts are {', '.join(self.sides)}")
 
     def spacing(self, resolution: int) -> float:
         """Point spacing for ``resolution`` points along the shortest edge."""
@@ -393,6 +401,8 @@ class Radiation(FluxCondition):
 
 
 Condition = Dirichlet | Neumann | Convection | Radiation
+#: A domain: the :class:`Box`, or one of :mod:`comparison.geometry` (Disk, Annulus, Polygon, GmshDomain).
+Domain = Any
 #: What a boundary part may carry: a condition, or a sum of flux conditions.
 BoundaryData = Condition | tuple[FluxCondition, ...]
 
@@ -417,20 +427,25 @@ def _boundary_data(side: str, cond: Any) -> BoundaryData:
     raise TypeError(f"boundary[{side!r}] must be {kinds}, got {cond!r}")
 
 
-def _regions(regions: Mapping[str, Any] | None) -> dict[str, Region]:
+def _regions(regions: Mapping[str, Any] | None, domain: Any) -> dict[str, Region]:
+    """Regions by name: ``(indicator, Material)``, a :class:`Region`, or a ``Material`` for a
+    physical group of a ``GmshDomain`` (whose mesh then tells which points it holds)."""
     out: dict[str, Region] = {}
+    groups = tuple(getattr(domain, "regions", ()) or ())
     for name, spec in dict(regions or {}).items():
         if isinstance(spec, Region):
             region = spec
         elif isinstance(spec, tuple) and len(spec) == 2 and callable(spec[0]) and isinstance(spec[1], Material):
             region = Region(spec[1], spec[0])
         elif isinstance(spec, Material):
-            raise ValueError(f"region {name!r}: a Material alone names a physical group of a meshed domain; on a box "
-                             "give (indicator, Material) with indicator(x) -> bool array")
+            if name not in groups:
+                where = f"its regions are {', '.join(groups)}" if groups else "give (indicator, Material) on this domain"
+                raise ValueError(f"region {name!r}: a Material alone names a physical group of a GmshDomain; {where}")
+            region = Region(spec, functools.partial(domain.region_mask, name))
         else:
             raise TypeError(f"region {name!r} must be (indicator, Material) or a Region, got {spec!r}")
         if region.indicator is None:
-            raise ValueError(f"region {name!r} has no indicator; on a box give indicator(x) -> bool array")
+            raise ValueError(f"region {name!r} has no indicator; give indicator(x) -> bool array")
         out[str(name)] = region
     return out
 
@@ -480,7 +495,7 @@ class Problem:
     """
 
     name: str
-    domain: Box
+    domain: Domain
     material: Material
     boundary: Mapping[str, BoundaryData]
     initial: Field
@@ -497,17 +512,17 @@ class Problem:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Problem name must be a non-empty string, got {self.name!r}")
-        if not isinstance(self.domain, Box):
-            raise TypeError(f"domain must be a Box, got {type(self.domain).__name__}")
+        from .geometry import MESHED_DOMAINS
+
+        if not isinstance(self.domain, (Box, *MESHED_DOMAINS)):
+            raise TypeError(f"domain must be a Box, Disk, Annulus, Polygon or GmshDomain, got {type(self.domain).__name__}")
         if not isinstance(self.material, Material):
             raise TypeError(f"material must be a Material, got {type(self.material).__name__}")
         bc = {side: _boundary_data(side, cond) for side, cond in dict(self.boundary).items()}
         for side in bc:
-            if side not in self.domain.sides:
-                raise ValueError(f"unknown boundary part {side!r} of a {self.dim}D box; its parts are "
-                                 f"{', '.join(self.domain.sides)}")
+            self.domain.check_part(side)
         object.__setattr__(self, "boundary", _frozen_mapping(bc))
-        object.__setattr__(self, "regions", _frozen_mapping(_regions(self.regions)))
+        object.__setattr__(self, "regions", _frozen_mapping(_regions(self.regions, self.domain)))
         _check_field(self.initial, "initial")
         _check_field(self.source, "source")
         times = tuple(float(t) for t in np.atleast_1d(self.output_times))
@@ -523,6 +538,8 @@ class Problem:
             p = tuple(float(v) for v in np.atleast_1d(p))
             if len(p) != self.dim:
                 raise ValueError(f"probe {pname!r} has {len(p)} coordinates, the domain is {self.dim}D")
+            if not self.domain.contains(np.asarray(p)[:, None], tol=1e-9 * max(self.domain.lengths))[0]:
+                raise ValueError(f"probe {pname!r} at {p} lies outside the domain")
             probes[pname] = p
         object.__setattr__(self, "probes", _frozen_mapping(probes))
         lines = {}
@@ -591,7 +608,7 @@ class Problem:
 
     def condition(self, side: str) -> BoundaryData:
         """The condition on ``side`` (a tuple for a sum of flux conditions); sides not named are insulated."""
-        self.domain.side_axis(side)
+        self.domain.check_part(side)
         return self.boundary.get(side, Neumann(0.0))
 
     def flux_conditions(self, side: str) -> tuple[FluxCondition, ...]:
@@ -653,9 +670,10 @@ class Problem:
         return out
 
     def _samples(self, per_axis: int = 7) -> FloatArray:
-        """A lattice of points over the domain, for checks of the data."""
+        """A lattice of points over the domain (its bounding box, the points inside), for checks of the data."""
         axes = [np.linspace(lo, up, per_axis) for lo, up in zip(self.domain.lower, self.domain.upper)]
-        return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
+        x = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])
+        return x if isinstance(self.domain, Box) else x[:, self.domain.contains(x, tol=1e-9 * max(self.domain.lengths))]
 
     def _find_linear(self) -> bool:
         """Whether every conductivity is independent of T; a ``k(x, T)`` with
