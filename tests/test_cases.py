@@ -15,7 +15,9 @@ from cases import nonlinear as nl
 from comparison import Dirichlet, Neumann, get_problem, get_reference, list_problems, references
 
 EPS = np.finfo(float).eps
-EXACT_PROBLEMS = [name for name in sorted(set(list_problems()) | {"cube-3d"}) if get_problem(name).exact is not None]
+# the box problems with one constant material and Dirichlet/Neumann data (the others: tests/test_cases_robin.py)
+EXACT_PROBLEMS = [name for name in sorted(set(list_problems()) | {"cube-3d"})
+                  if get_problem(name).exact is not None and not get_problem(name).features]
 
 
 def test_registered_problems():
