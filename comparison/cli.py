@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from . import __version__
 
@@ -23,6 +25,10 @@ if TYPE_CHECKING:
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
+#: A run of more time steps than this (``t_end / dt``, where dt is known) is named before the
+#: study starts; one of more than :data:`STEP_LIMIT` is refused unless ``--force`` is given.
+STEP_NOTE = 10**6
+STEP_LIMIT = 10**8
 
 
 class InputError(Exception):
@@ -46,8 +52,15 @@ def _interruptible(store: Path) -> Iterator[None]:
         raise Interrupted(store) from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (``heatbench run: error: ...``) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="heatbench",
         description="Compare numerical methods for transient heat conduction against exact solutions.",
     )
@@ -93,7 +106,9 @@ def _executor_args(p: argparse.ArgumentParser) -> None:
                    help="where runs execute (default %(default)s)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a dask scheduler address (with --executor dask)")
     p.add_argument("--workers", type=int, metavar="K", help="worker processes for process/dask executors")
-    p.add_argument("--timeout", type=float, metavar="SECONDS", help="time limit per run")
+    p.add_argument("--timeout", metavar="SECONDS", help="time limit per run (replaces a study group's own)")
+    p.add_argument("--force", action="store_true",
+                   help=f"run even a run of more than {STEP_LIMIT:.0e} time steps (refused otherwise)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -124,8 +139,11 @@ def parse_sets(sets: Sequence[str], solvers: Sequence[str]) -> dict[str, Any]:
             raise InputError(f"--set {item!r} is not KEY=VALUE")
         key, raw = item.split("=", 1)
         key = key.strip()
-        parts = [p for p in raw.split(",")]
-        value: Any = [_raw(p) for p in parts] if len(parts) > 1 else _raw(raw)
+        parts = [_raw(p) for p in raw.split(",")]
+        if len(set(parts)) < len(parts):
+            print(f"heatbench: note: --set {item!r} repeats a value; each run is made once", file=sys.stderr)
+            parts = _unique(parts)
+        value: Any = parts if len(parts) > 1 else parts[0]
         if "." in key:
             sname, pkey = key.split(".", 1)
             if sname not in classes:
@@ -177,9 +195,76 @@ def _times(raw: str | None) -> tuple[float, ...] | None:
         times = tuple(float(t) for t in raw.split(",") if t.strip())
     except ValueError:
         raise InputError(f"--times {raw!r} is not a comma-separated list of numbers") from None
+    if not all(math.isfinite(t) for t in times):
+        raise InputError(f"--times {raw!r} must be finite numbers")
     if not times or any(t <= 0 for t in times) or any(b <= a for a, b in zip(times, times[1:])):
         raise InputError(f"--times {raw!r} must be positive and increasing")
     return times
+
+
+def _timeout(raw: str | None) -> float | None:
+    if raw is None:
+        return None
+    try:
+        t = float(raw)
+    except ValueError:
+        raise InputError(f"--timeout {raw!r} is not a number of seconds") from None
+    if not math.isfinite(t) or t <= 0:
+        raise InputError(f"--timeout {raw!r} must be a positive number of seconds")
+    return t
+
+
+def _executor_options(args: argparse.Namespace) -> float | None:
+    """Check --executor, --workers, --scheduler and --timeout together; the time limit."""
+    from .executors import check_executor
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers {args.workers} must be at least 1")
+    if args.scheduler is not None and args.executor != "dask":
+        raise InputError(f"--scheduler {args.scheduler!r} needs --executor dask (not {args.executor})")
+    check_executor(args.executor, args.workers, args.scheduler)
+    return _timeout(args.timeout)
+
+
+def _out_dir(raw: str | None, default: str) -> Path:
+    """The output folder, checked (not created): not empty, not a file, in a folder we may write."""
+    if raw is not None and not raw.strip():
+        raise InputError("--out '' is empty; name a folder (default: results/NAME)")
+    out = Path(raw if raw is not None else default)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r} is a file, not a folder")
+    existing = next((p for p in (out, *out.absolute().parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise InputError(f"--out {str(out)!r}: {str(existing)!r} is a file, not a folder")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"--out {str(out)!r}: cannot write into {str(existing)!r} (permission denied)")
+    return out
+
+
+def _make_dir(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {str(out)!r}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise InputError(f"--out {str(out)!r}: cannot write into the folder (permission denied)")
+
+
+def _check_steps(jobs: Sequence[Any], force: bool) -> None:
+    """Name the longest run when its step count (where dt is known) is large; refuse one above
+    :data:`STEP_LIMIT` unless forced."""
+    from .jobs import estimated_steps
+
+    counted = [(steps, job) for job in jobs if (steps := estimated_steps(job)) is not None]
+    if not counted:
+        return
+    steps, job = max(counted, key=lambda c: c[0])
+    what = (f"{job.solver} on {job.problem.name} at N = {job.resolution} takes about {steps:.2g} time steps "
+            f"(dt = {job.params['dt']:g} to t = {job.problem.t_end:g})")
+    if steps > STEP_LIMIT and not force:
+        raise InputError(f"{what}, more than {STEP_LIMIT:.0e}: use a larger dt or shorter --times, or --force")
+    if steps > STEP_NOTE:
+        print(f"heatbench: note: {what}", file=sys.stderr)
 
 
 # -- commands ---------------------------------------------------------------------------------
@@ -226,6 +311,7 @@ def _write(out: Path, study: Study, title: str, published: Path | None = None, o
 
 def cmd_run(args: argparse.Namespace) -> int:
     from .harness import run_study
+    from .jobs import make_jobs
     from .registry import get_problem, get_solver
 
     if args.problem is None:  # `run -n 5 7 plate`: the resolutions took the problem's name
@@ -243,14 +329,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         get_solver(s)
     resolutions = _resolutions(args.resolution)
     params = parse_sets(args.sets, solvers)
-    out = Path(args.out or f"results/{args.problem}")
+    timeout = _executor_options(args)
+    out = _out_dir(args.out, f"results/{args.problem}")
+    # every job made and checked (parameters, steps) before anything is created or run
+    _check_steps(make_jobs([problem], solvers, resolutions, params, timeout=timeout), args.force)
     root = _mpi_rank() == 0
     if root:
-        out.mkdir(parents=True, exist_ok=True)
+        _make_dir(out)
     with _interruptible(out / "results.sqlite"):
         study = run_study([problem], solvers, resolutions, params, executor=args.executor,
                           store=out / "results.sqlite" if root else None, scheduler=args.scheduler,
-                          workers=args.workers, timeout=args.timeout, progress=not args.no_progress)
+                          workers=args.workers, timeout=timeout, progress=not args.no_progress)
     if not root:
         return 0
     report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
@@ -260,14 +349,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_run_all(args: argparse.Namespace) -> int:
     from .store import Store
-    from .studyfile import load_study, run_study_file
+    from .studyfile import load_study, run_study_file, study_jobs
 
     spec = load_study(args.study, quick=args.quick)  # refuses an unregistered report writer, before anything
-    out = Path(args.out or spec.out or f"results/{spec.name}")
-    out.mkdir(parents=True, exist_ok=True)
+    timeout = _executor_options(args)
+    out = _out_dir(args.out, spec.out or f"results/{spec.name}")
+    _check_steps(study_jobs(spec), args.force)
+    _make_dir(out)
     with Store(out / "results.sqlite") as store, _interruptible(store.path):
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
-                               progress=not args.no_progress, workers=args.workers)
+                               progress=not args.no_progress, workers=args.workers, timeout=timeout)
         title = spec.title + (" (quick)" if args.quick else "")
         report = _write(out, study, title, spec.published, spec.problems, spec.intro, spec)
     _print_summary(study, report)

@@ -297,15 +297,19 @@ def run_study(
     resolutions
         Points along the shortest edge, each at least 3.
     params
-        Solver name to parameters; list values are swept. ``"*"`` applies to all.
+        Solver name to parameters; list values are swept. ``"*"`` applies to every solver
+        that has the parameter, as does a bare parameter name (``{"dt": 0.05}``), which at
+        least one of the solvers must have; ``"solver.key"`` to one.
     executor
         ``"serial"``, ``"process"`` (a pool of worker processes) or ``"dask"``
         (``dask.distributed``: a LocalCluster, or ``scheduler`` if given).
     store
         A :class:`comparison.store.Store` or a path to ``results.sqlite``: finished runs
         are read from it instead of run again, and each new run is written as it ends.
+    workers
+        Worker processes of the ``process`` and ``dask`` executors (at least 1).
     timeout
-        Seconds per run; a run over it is recorded as ``timeout``.
+        Seconds per run (positive); a run over it is recorded as ``timeout``.
     missing
         ``"raise"`` for an unknown solver name, or ``"record"`` it as ``unavailable``.
     """

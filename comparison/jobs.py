@@ -7,11 +7,13 @@ suggestions (``problem.defaults``, e.g. the plate's ``h_factor = 1.1``), then th
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
 
+from .fingerprint import problem_fingerprint
 from .problem import Problem
 from .records import LINE_SAMPLES, Job, StudyInputError
 from .registry import UnknownNameError, get_problem, get_solver
@@ -51,20 +53,72 @@ def expand_params(params: Mapping[str, Any] | None) -> list[dict[str, Any]]:
 
 
 def _solver_params(cls: type[Solver] | None, name: str, params: Mapping[str, Any] | None) -> Mapping[str, Any]:
-    """The parameters meant for solver ``name``: per-solver dicts and ``name.key`` entries."""
+    """The parameters meant for solver ``name``: its own dict and ``name.key`` entries, then the
+    bare keys and those of ``"*"`` that it has."""
     params = dict(params or {})
     out: dict[str, Any] = {}
     if name in params and isinstance(params[name], Mapping):
         out.update(params[name])
     for k, v in params.items():
-        if "." in k:
+        if "." in k and not isinstance(v, Mapping):
             sname, key = k.split(".", 1)
             if sname == name:
                 out[key] = v
-    for k, v in params.get("*", {}).items() if isinstance(params.get("*"), Mapping) else ():
+    shared = {k: v for k, v in params.items() if "." not in k and not isinstance(v, Mapping)}
+    if isinstance(params.get("*"), Mapping):
+        shared = {**params["*"], **shared}
+    for k, v in shared.items():
         if cls is not None and k in cls.parameters:
             out.setdefault(k, v)
     return out
+
+
+def check_params(params: Mapping[str, Any] | None, named: list[tuple[str, type[Solver] | None]]) -> None:
+    """Every key of ``params`` means something: a solver's name (or ``"*"``) with a dict of its
+    parameters, ``solver.key``, or a bare parameter that at least one solver of the study has
+    (the ``--set`` rule). A registered solver that is not in the study is passed over (a study
+    file's groups share one table)."""
+    if params is None:
+        return
+    if not isinstance(params, Mapping):
+        raise StudyInputError(f"params must map solver names (or parameters) to values, got {params!r}")
+    names = {n for n, _ in named}
+    classes = [c for _, c in named if c is not None]
+    for key, value in params.items():
+        if not isinstance(key, str):
+            raise StudyInputError(f"params key {key!r} is not a name")
+        if isinstance(value, Mapping) or key == "*" or key in names:
+            if key != "*" and key not in names:
+                get_solver(key)  # an unknown name raises, with the nearest one
+            if not isinstance(value, Mapping):
+                raise StudyInputError(f"params[{key!r}] must map parameter names to values, got {value!r}")
+            continue
+        if "." in key:
+            sname = key.split(".", 1)[0]
+            if sname not in names:
+                get_solver(sname)
+            continue
+        if classes and not any(key in c.parameters for c in classes):
+            raise StudyInputError(f"params key {key!r}: no solver of this study has a parameter {key!r} "
+                                  f"(solvers: {', '.join(sorted(names))})")
+
+
+def check_timeout(timeout: Any) -> float | None:
+    """A time limit per run: None, or a positive finite number of seconds."""
+    if timeout is None:
+        return None
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(timeout) or timeout <= 0:
+        raise StudyInputError(f"timeout={timeout!r} must be a positive number of seconds")
+    return float(timeout)
+
+
+def estimated_steps(job: Job) -> int | None:
+    """The time steps a job takes where its step is known (a numeric ``dt``): ``t_end / dt``."""
+    dt = job.params.get("dt")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0:
+        return None
+    return math.ceil(job.problem.t_end / dt - 1e-9)
 
 
 def make_jobs(
@@ -80,11 +134,14 @@ def make_jobs(
     """Expand problems x solvers x resolutions x parameter sweeps into validated jobs.
 
     ``params`` maps a solver name to its parameters (list values are swept); the key
-    ``"*"`` holds parameters for every solver that has them. Bad input raises before
-    anything runs.
+    ``"*"`` holds parameters for every solver that has them, and so does a bare parameter
+    name (``{"dt": 0.05}``), which at least one solver must have; a solver's own entry wins.
+    The same run asked for twice is made once. Bad input raises before anything runs.
     """
     chosen = [_as_problem(p) for p in problems]
     named = [_as_solver(s, missing) for s in solvers]
+    timeout = check_timeout(timeout)
+    check_params(params, named)
     sizes = list(resolutions)
     for n in sizes:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
@@ -92,6 +149,7 @@ def make_jobs(
     if not chosen or not named or not sizes:
         raise StudyInputError("a study needs at least one problem, one solver and one resolution")
     jobs = []
+    seen: set[tuple[str, ...]] = set()
     for problem in chosen:
         for name, cls in named:
             registered = cls is not None and _registered(name, cls)
@@ -103,9 +161,22 @@ def make_jobs(
                     merged = {k: v for k, v in problem.defaults.items() if k in cls.parameters}
                     merged.update(user)
                     resolved = cls.resolve(merged)
+                    _check_step(name, resolved, problem)
                 for n in sizes:
-                    jobs.append(Job(problem, name, int(n), resolved, None if registered else cls, timeout, line_samples))
+                    job = Job(problem, name, int(n), resolved, None if registered else cls, timeout, line_samples)
+                    key = (problem_fingerprint(problem), name, str(int(n)), job.params_json)
+                    if key not in seen:  # the same run asked for twice is made once
+                        seen.add(key)
+                        jobs.append(job)
     return jobs
+
+
+def _check_step(solver: str, params: Mapping[str, Any], problem: Problem) -> None:
+    """A numeric ``dt`` longer than the whole simulated time is refused."""
+    dt = params.get("dt")
+    if isinstance(dt, (int, float)) and not isinstance(dt, bool) and dt > problem.t_end:
+        raise StudyInputError(f"{solver}: dt={dt!r} is longer than the last output time of {problem.name} "
+                              f"(t = {problem.t_end:g})")
 
 
 def _registered(name: str, cls: type[Solver]) -> bool:

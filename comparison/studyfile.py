@@ -22,6 +22,7 @@ module to import: reading one runs no code of its own. Example::
 
 from __future__ import annotations
 
+import math
 import sys
 import tomllib
 from dataclasses import dataclass, field
@@ -31,8 +32,9 @@ from typing import Any
 import pandas as pd
 
 from .harness import Study, run_study
-from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS, RunResult, StudyInputError
-from .registry import get_problem, get_report, list_studies
+from .jobs import check_timeout, make_jobs
+from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS, Job, RunResult, StudyInputError
+from .registry import UnknownNameError, get_problem, get_report, get_solver, list_studies
 from .solver import ParameterError
 from .store import Store
 
@@ -109,9 +111,11 @@ def study_path(name_or_file: str | Path) -> Path:
 def load_study(path: str | Path | None = None, quick: bool = False) -> StudySpec:
     """Parse a study TOML file (or a registered study's name; None: the default study).
 
-    ``quick`` applies each group's ``quick`` overrides. The report writer the file names must
-    be registered: an unknown one raises :class:`~comparison.registry.UnknownNameError` here,
-    before anything runs or is written.
+    ``quick`` applies each group's ``quick`` overrides. Every key is checked, with its type
+    (a list of names, of whole resolutions, of increasing times; a table of parameters; a
+    ``published`` file inside the study's folder), in both variants of every group, and the
+    report writer the file names must be registered (an unknown one raises
+    :class:`~comparison.registry.UnknownNameError`): all before anything runs or is written.
     """
     path = study_path(path) if path is not None else default_study()
     try:
@@ -119,44 +123,119 @@ def load_study(path: str | Path | None = None, quick: bool = False) -> StudySpec
     except FileNotFoundError:
         known = ", ".join(list_studies()) or "none installed"
         raise StudyInputError(f"study {str(path)!r} is neither a file nor an installed study ({known})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyInputError(f"study file {str(path)!r} cannot be read: {getattr(exc, 'strerror', None) or exc}") \
+            from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyInputError(f"study file {str(path)!r} is not valid TOML: {exc}") from None
+    where = f"study file {path.name}"
     unknown = sorted(set(data) - STUDY_KEYS)
     if unknown:
-        raise StudyInputError(f"study file {path.name}: unknown key {unknown[0]!r} (keys: {', '.join(sorted(STUDY_KEYS))})")
+        raise StudyInputError(f"{where}: unknown key {unknown[0]!r} (keys: {', '.join(sorted(STUDY_KEYS))})")
+    for key in ("name", "title", "out", "published", "report", "intro"):
+        _text(data, key, where)
+    if "default" in data and not isinstance(data["default"], bool):
+        raise StudyInputError(f"{where}: default = {data['default']!r} must be true or false")
     report = data.get("report")
     if report is not None:
         get_report(report)  # an unregistered writer is refused before anything runs
-    default_solvers = tuple(data.get("solvers", ()))
+    default_solvers = _names(data["solvers"], f"{where}: solvers") if "solvers" in data else ()
+    raw_groups = data.get("group", [])
+    if not isinstance(raw_groups, list) or not raw_groups or not all(isinstance(g, dict) for g in raw_groups):
+        raise StudyInputError(f"{where} has no [[group]] (each names a problem, solvers and resolutions)")
     groups = []
-    for i, g in enumerate(data.get("group", [])):
+    for i, g in enumerate(raw_groups):
         g = dict(g)
+        gwhere = f"group {i + 1} of {path.name}"
         quick_part = g.pop("quick", {})
+        if quick_part is not False and not isinstance(quick_part, dict):
+            raise StudyInputError(f"{gwhere}: quick = {quick_part!r} must be a table of overrides or false")
+        variants = [g]
+        if isinstance(quick_part, dict):
+            if not isinstance(quick_part.get("params", {}), dict):
+                raise StudyInputError(f"{gwhere}: quick.params must be a table")
+            variants.append({**g, **{k: ({**g.get(k, {}), **v} if k == "params" else v) for k, v in quick_part.items()}})
+        checked = [_group(v, gwhere + (" (quick)" if k else ""), default_solvers) for k, v in enumerate(variants)]
         if quick:
             if quick_part is False:
                 continue
-            if isinstance(quick_part, dict):
-                g.update({k: ({**g.get(k, {}), **v} if k == "params" else v) for k, v in quick_part.items()})
-        if "problem" not in g:
-            raise StudyInputError(f"group {i + 1} of {path.name} names no problem")
-        bad = sorted(set(g) - GROUP_KEYS)
-        if bad:
-            raise StudyInputError(f"group {i + 1} of {path.name}: unknown key {bad[0]!r} (keys: {', '.join(sorted(GROUP_KEYS))})")
-        groups.append(Group(
-            name=str(g.get("name", g["problem"])), problem=str(g["problem"]),
-            solvers=tuple(g.get("solvers", default_solvers)), resolutions=tuple(int(n) for n in g["resolutions"]),
-            params=dict(g.get("params", {})), times=tuple(g["times"]) if "times" in g else None,
-            timeout=g.get("timeout"),
-        ))
-    published = data.get("published")
-    return StudySpec(path, str(data.get("title", path.stem)), tuple(groups),
-                     (path.parent / published) if published else None, str(data.get("intro", "")),
+            groups.append(checked[-1])
+        else:
+            groups.append(checked[0])
+    published = _published(path, data.get("published"), where)
+    return StudySpec(path, str(data.get("title", path.stem)), tuple(groups), published, str(data.get("intro", "")),
                      report, str(data.get("name", path.stem)), data.get("out"))
 
 
+def _text(table: dict[str, Any], key: str, where: str) -> None:
+    if key in table and not (isinstance(table[key], str) and table[key].strip()):
+        raise StudyInputError(f"{where}: {key} = {table[key]!r} must be a non-empty string")
+
+
+def _names(value: Any, where: str) -> tuple[str, ...]:
+    """A non-empty list of non-empty strings (a lone string is refused: it is not split into letters)."""
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v.strip() for v in value):
+        raise StudyInputError(f"{where} = {value!r} must be a non-empty list of names, e.g. [\"fo-ssph\"]")
+    return tuple(dict.fromkeys(v.strip() for v in value))
+
+
+def _group(g: dict[str, Any], where: str, default_solvers: tuple[str, ...]) -> Group:
+    """One group's table, checked key by key."""
+    bad = sorted(set(g) - GROUP_KEYS)
+    if bad:
+        raise StudyInputError(f"{where}: unknown key {bad[0]!r} (keys: {', '.join(sorted(GROUP_KEYS))})")
+    if "problem" not in g:
+        raise StudyInputError(f"{where} names no problem")
+    for key in ("problem", "name"):
+        _text(g, key, where)
+    solvers = _names(g["solvers"], f"{where}: solvers") if "solvers" in g else default_solvers
+    if not solvers:
+        raise StudyInputError(f"{where} names no solvers (give the group or the study a list `solvers`)")
+    if "resolutions" not in g:
+        raise StudyInputError(f"{where} has no resolutions (a list of whole numbers of at least 3)")
+    res = g["resolutions"]
+    if not isinstance(res, list) or not res or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 3 for n in res):
+        raise StudyInputError(f"{where}: resolutions = {res!r} must be a non-empty list of whole numbers of at least 3")
+    params = g.get("params", {})
+    if not isinstance(params, dict):
+        raise StudyInputError(f"{where}: params = {params!r} must be a table (solver = {{ key = value }})")
+    times = None
+    if "times" in g:
+        t = g["times"]
+        if not isinstance(t, list) or not t or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in t) \
+                or any(b <= a for a, b in zip(t, t[1:])):
+            raise StudyInputError(f"{where}: times = {t!r} must be a non-empty list of positive, increasing numbers")
+        times = tuple(float(v) for v in t)
+    try:
+        timeout = check_timeout(g.get("timeout"))
+    except StudyInputError as exc:
+        raise StudyInputError(f"{where}: {exc}") from None
+    return Group(name=str(g.get("name", g["problem"])), problem=str(g["problem"]), solvers=solvers,
+                 resolutions=tuple(dict.fromkeys(res)), params=dict(params), times=times, timeout=timeout)
+
+
+def _published(path: Path, published: str | None, where: str) -> Path | None:
+    """The published values' file: inside the study's folder, and there."""
+    if not published:
+        return None
+    folder = path.parent.resolve()
+    target = (folder / published).resolve()
+    if not target.is_relative_to(folder):
+        raise StudyInputError(f"{where}: published = {published!r} is outside the study's folder {str(folder)!r}")
+    if not target.is_file():
+        raise StudyInputError(f"{where}: published = {published!r}: no such file beside the study")
+    return path.parent / published
+
+
 def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", scheduler: str | None = None,
-                   progress: bool = False, workers: int | None = None) -> Study:
-    """Run every group of a study into one store; unknown solvers are recorded as unavailable."""
+                   progress: bool = False, workers: int | None = None, timeout: float | None = None) -> Study:
+    """Run every group of a study into one store; unknown solvers are recorded as unavailable.
+
+    ``timeout`` (seconds per run), if given, replaces every group's own.
+    """
+    timeout = check_timeout(timeout)
     runs, values = [], []
     for g in spec.groups:
         problem = get_problem(g.problem)
@@ -167,9 +246,9 @@ def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", sche
                   file=sys.stderr)
         for solver in g.solvers:  # one solver at a time, so a bad parameter spoils only its own rows
             try:
-                s = run_study([problem], [solver], list(g.resolutions), g.params, executor=executor, store=store,
-                              scheduler=scheduler, timeout=g.timeout, progress=progress, missing="record",
-                              workers=workers)
+                s = run_study([problem], [solver], list(g.resolutions), _params_for(g, solver), executor=executor,
+                              store=store, scheduler=scheduler, timeout=timeout if timeout is not None else g.timeout,
+                              progress=progress, missing="record", workers=workers)
             except (ParameterError, StudyInputError) as exc:
                 failed = _failed_rows(problem.name, solver, g.resolutions, f"bad study input: {exc}")
                 for row in failed.to_dict("records"):  # kept, so that `heatbench report` shows them too
@@ -181,6 +260,41 @@ def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", sche
     r = _concat(runs, RUN_COLUMNS + EXTRA_RUN_COLUMNS).drop_duplicates("run_id")
     v = _concat(values, VALUE_COLUMNS + EXTRA_VALUE_COLUMNS).drop_duplicates()
     return Study(r, v, store)
+
+
+def study_jobs(spec: StudySpec) -> list[Job]:
+    """The jobs of every group as :func:`run_study_file` makes them (for checks before a study
+    runs); a solver whose jobs cannot be made is left out: its rows will say why."""
+    jobs: list[Job] = []
+    for g in spec.groups:
+        problem = get_problem(g.problem)
+        if g.times:
+            problem = problem.with_(output_times=tuple(g.times))
+        for solver in g.solvers:
+            try:
+                jobs += make_jobs([problem], [solver], list(g.resolutions), _params_for(g, solver), missing="record")
+            except (ParameterError, StudyInputError, UnknownNameError):
+                continue
+    return jobs
+
+
+def _params_for(g: Group, solver: str) -> dict[str, Any]:
+    """The group's parameters as run for one of its solvers: a bare parameter (``dt = 1e-3``,
+    meant for every solver that has it) is left out for a solver without it, unless no solver
+    of the group has it (then the run says so)."""
+    def has(name: str, key: str) -> bool:
+        try:
+            return key in get_solver(name).parameters
+        except UnknownNameError:
+            return False
+
+    out = {}
+    for key, value in g.params.items():
+        bare = key != "*" and "." not in key and not isinstance(value, dict)
+        if bare and not has(solver, key) and any(has(s, key) for s in g.solvers):
+            continue
+        out[key] = value
+    return out
 
 
 def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:

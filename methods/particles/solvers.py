@@ -112,7 +112,25 @@ class ParticleSolver(Solver):
         p = super().resolve(params)
         if auto:
             p["dt"] = None
+        cls.check_values(p)
         return p
+
+    @classmethod
+    def check_values(cls, p: Mapping[str, Any]) -> None:
+        """Refuse impossible values, naming them: called by :meth:`resolve`, so a bad value stops
+        a study when its jobs are made, before anything runs."""
+        if not p["h_factor"] > 0:
+            raise ParameterError(f"{cls.name}: h_factor={p['h_factor']!r} must be positive")
+        if not 0.0 <= p["gamma"] < 1.0:
+            raise ParameterError(f"{cls.name}: gamma={p['gamma']!r} must be in [0, 1)")
+        if p["dt"] is not None and not p["dt"] > 0:
+            raise ParameterError(f"{cls.name}: dt={p['dt']!r} must be positive (or None for a stable step)")
+        if p["seed"] < 0:
+            raise ParameterError(f"{cls.name}: seed={p['seed']!r} must not be negative")
+        if not 0.0 <= p["theta"] <= 1.0:
+            raise ParameterError(
+                f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
+            )
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
         if problem.dim not in (1, 2, 3):
@@ -124,13 +142,7 @@ class ParticleSolver(Solver):
         return 2.0 if p["distribution"] == "regular" or p["gamma"] == 0 else 1.0
 
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
-        p = self.bind(params)
-        if not p["h_factor"] > 0:
-            raise ParameterError(f"{self.name}: h_factor={p['h_factor']!r} must be positive")
-        if not 0.0 <= p["gamma"] < 1.0:
-            raise ParameterError(f"{self.name}: gamma={p['gamma']!r} must be in [0, 1)")
-        if p["dt"] is not None and not p["dt"] > 0:
-            raise ParameterError(f"{self.name}: dt={p['dt']!r} must be positive (or None for a stable step)")
+        p = self.bind(params)  # checked by resolve
         try:
             check_backend(p["backend"])
         except ParameterError as err:
