@@ -169,6 +169,10 @@ def coerce(solver: str, key: str, value: Any, default: Any) -> Any:
         if not f.is_integer():
             raise ParameterError(f"{where} is not an integer")
         return int(f)
+    if default == "auto":  # a number, or "auto": the method chooses (comparison.timestep)
+        if value is None or (isinstance(value, str) and value.strip().lower() in {"auto", "none"}):
+            return "auto"
+        return coerce(solver, key, value, 0.0)
     if isinstance(default, float) or default is None:
         if value is None or (isinstance(value, str) and value.strip().lower() in {"none", "auto"}):
             if default is None:

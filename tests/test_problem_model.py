@@ -160,3 +160,26 @@ def test_a_manufactured_problems_fingerprint_is_its_expressions_in_every_process
     assert problem_fingerprint(p.with_()) == before
     other = manufactured("sin(x)*exp(-t)", ROD, {"left": "dirichlet", "right": "convection"}, k="1+2*x")
     assert problem_fingerprint(other) != before
+
+
+# -- time steps that fit the problem's scale -------------------------------------------------------------
+def test_the_implicit_default_step_follows_the_physics_in_any_units():
+    from comparison.timestep import implicit_step
+
+    steel = Problem("steel", Box((0.0, 0.0), (0.2, 0.1)), Material(45.0, 7850 * 460), {"left": Convection(25.0, 293.15)},
+                    573.15, (60.0, 600.0))
+    alpha = 45.0 / (7850 * 460)
+    assert implicit_step(steel, 0.005) == pytest.approx(0.005**2 / alpha, rel=1e-12)  # one cell's diffusion time, ~2 s
+    unit = rod(output_times=(0.001, 0.1))
+    assert implicit_step(unit, 1 / 80) == pytest.approx(1e-4)  # bounded by t_1 / 10
+    hot = rod(material=Material(lambda T: 1 + T), boundary={"left": Dirichlet(3.0)}, initial=0.0, output_times=(10.0,))
+    assert implicit_step(hot, 0.1) == pytest.approx(0.01 / 4.0)  # k(T) at the hottest data, T = 3
+
+
+def test_dt_auto_is_a_parameter_value():
+    from comparison.solver import ParameterError, coerce
+
+    assert coerce("s", "dt", None, "auto") == "auto" and coerce("s", "dt", "AUTO", "auto") == "auto"
+    assert coerce("s", "dt", "1e-3", "auto") == 1e-3
+    with pytest.raises(ParameterError, match="dt='soon' is not a number"):
+        coerce("s", "dt", "soon", "auto")
