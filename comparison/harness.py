@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -98,23 +98,34 @@ def truth_for(problem: Problem) -> tuple[Field | None, str]:
 
 
 # -- running one job -----------------------------------------------------------------------
-@contextlib.contextmanager
-def _time_limit(seconds: float | None) -> Iterator[None]:
-    """Raise :class:`RunTimeout` after ``seconds`` (SIGALRM; main thread only)."""
-    if not seconds or threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
-        yield
-        return
+class _TimeLimit:
+    """Raise :class:`RunTimeout` after ``seconds`` (SIGALRM; main thread only). ``fired`` says
+    whether it did, for the library that catches the exception and raises another in its place."""
 
-    def handler(signum: int, frame: Any) -> None:
-        raise RunTimeout(f"run exceeded its time limit of {seconds:g} s")
+    def __init__(self, seconds: float | None) -> None:
+        self.seconds = seconds
+        self.fired = False
+        self.message = f"run exceeded its time limit of {seconds:g} s" if seconds else ""
+        self._old: Any = None
 
-    old = signal.signal(signal.SIGALRM, handler)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+    def _enabled(self) -> bool:
+        return bool(self.seconds) and threading.current_thread() is threading.main_thread() \
+            and hasattr(signal, "setitimer")
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.fired = True
+        raise RunTimeout(self.message)
+
+    def __enter__(self) -> _TimeLimit:
+        if self._enabled():
+            self._old = signal.signal(signal.SIGALRM, self._handler)
+            signal.setitimer(signal.ITIMER_REAL, float(self.seconds or 0))
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._enabled():
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self._old)
 
 
 def _mpi_world() -> tuple[int, int]:
@@ -152,6 +163,7 @@ def run_job(job: Job) -> RunResult:
         row.update(status="unavailable", message=reason)
         return RunResult(row, values)
     start = time.perf_counter()
+    limit = _TimeLimit(job.timeout)
     try:
         solver = cls(**job.params)  # the parameters are bound here, once
         missing = cls.missing_features(problem)
@@ -164,13 +176,15 @@ def run_job(job: Job) -> RunResult:
             return RunResult(row, values)
         with contextlib.suppress(Exception):
             row["expected_order"] = solver.expected_order(problem)
-        with _time_limit(job.timeout):
+        with limit:
             t0 = time.perf_counter()
             solver.setup(problem, job.resolution)
             t1 = time.perf_counter()
             jit_setup = solver.jit_seconds
             solution = solver.solve()
             t2 = time.perf_counter()
+        if limit.fired:  # the code it interrupted swallowed the exception and went on
+            raise RunTimeout(limit.message)
         jit = solver.jit_seconds
         row.update(setup_s=t1 - t0 - jit_setup, solve_s=t2 - t1 - (jit - jit_setup), jit_s=jit,
                    total_s=t2 - t0)
@@ -178,7 +192,10 @@ def run_job(job: Job) -> RunResult:
         row.update(status="timeout", message=str(exc), total_s=time.perf_counter() - start)
         return RunResult(row, values)
     except Exception as exc:  # the run failed; the study goes on
-        row.update(status="error", message=_one_line(exc), total_s=time.perf_counter() - start)
+        if limit.fired:  # the time limit, turned into another exception by the code it interrupted
+            row.update(status="timeout", message=limit.message, total_s=time.perf_counter() - start)
+        else:
+            row.update(status="error", message=_one_line(exc), total_s=time.perf_counter() - start)
         return RunResult(row, values)
     if not isinstance(solution, Solution):
         row.update(status="error", message=f"{job.solver}: solve() returned {_describe(solution)}, not a Solution")

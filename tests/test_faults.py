@@ -3,6 +3,7 @@ whose runs all fail, a corrupt store. Each asserts what happens to the other run
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import shutil
@@ -319,3 +320,30 @@ def test_a_garbled_row_is_computed_again_and_nothing_else(tmp_path, capsys, monk
     solved.clear()
     run_study([toy_decay()], [ToyFD], [11, 21, 41], store=db)
     assert solved == []
+
+
+# -- a time limit holds even when the interrupted code turns the exception into another ---------------------
+class Swallows(ToyFD):
+    name = "swallows"
+
+    def solve(self):
+        try:
+            time.sleep(30)
+        except Exception as exc:  # as some libraries do around their own calls
+            raise ValueError("Unable to calculate global DOF locations.") from exc
+
+
+class SwallowsAll(ToyFD):
+    name = "swallows-all"
+
+    def solve(self):
+        with contextlib.suppress(Exception):
+            time.sleep(30)
+        return super().solve()
+
+
+def test_a_time_limit_turned_into_another_error_is_still_a_timeout():
+    study = run_study([toy_decay()], [Swallows, SwallowsAll, ToyFD], [11], timeout=0.3)
+    rows = study.runs.set_index("solver")
+    assert list(rows["status"]) == ["timeout", "timeout", "ok"]
+    assert set(rows["message"].iloc[:2]) == {"run exceeded its time limit of 0.3 s"}
