@@ -93,8 +93,12 @@ def test_bad_parameters_are_one_clear_error():
         FemDolfinx.resolve({"theta": 2})
     with pytest.raises(ParameterError, match="linear_solver"):
         FemDolfinx.resolve({"linear_solver": "gmres"})
-    ok, reason = FemDolfinx().supports(sine_problem(1).with_(material=Material(lambda T: np.exp(T))))
-    assert not ok and "UFL" in reason  # np.exp cannot act on a UFL expression
+    with pytest.raises(ParameterError, match="data"):
+        FemDolfinx.resolve({"data": "nodal"})
+    with pytest.raises(ParameterError, match="quadrature_degree"):
+        FemDolfinx.resolve({"quadrature_degree": 2.5})
+    # np.exp cannot act on a UFL expression: such a k(T) is sampled at the quadrature points instead
+    assert FemDolfinx().supports(sine_problem(1).with_(material=Material(lambda T: np.exp(T)))) == (True, None)
 
 
 @pytest.mark.parametrize(

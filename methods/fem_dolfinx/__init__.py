@@ -1,7 +1,10 @@
 """Lagrange finite elements with DOLFINx 0.11: the anchor of heatbench.
 
 * :mod:`.solver` -- the solver ``fem-dolfinx`` (:class:`FemDolfinx`): P1/P2, theta scheme,
-  Newton (SNES) for k(T), MPI-parallel;
+  Newton (SNES) for k(T) and radiation, MPI-parallel;
+* :mod:`.forms` -- the UFL forms term by term (mass, conduction, the flux of each condition);
+* :mod:`.quadrature` -- scikit-fem's quadrature rules and the quadrature spaces that hold the data;
+* :mod:`.data` -- the problem's fields as UFL coefficients at two time levels, materials at quadrature points;
 * :mod:`.mesh` -- the structured meshes of a box and point evaluation on a distributed mesh;
 * :mod:`.bdf` -- variable-step BDF on graded steps (:class:`GradedBdf`), for the reference;
 * :mod:`.grid` -- Lagrange fields on a structured node grid, with numpy only;

@@ -17,6 +17,7 @@ import numpy.typing as npt
 
 from comparison.problem import Problem
 
+from . import forms
 from .solver import ConvergenceError, FemDolfinx
 
 FloatArray = npt.NDArray[np.float64]
@@ -102,26 +103,24 @@ class GradedBdf(FemDolfinx):
     def _compile_linear(self) -> Any:  # every problem takes the Newton path here
         return self._compile_nonlinear()
 
-    def _compile_nonlinear(self) -> Any:
+    def _compile_nonlinear(self) -> tuple[Any, Any]:
         import ufl
         from dolfinx import fem
         from petsc4py import PETSc
 
         msh, V, dx = self.msh, self.V, self.dx
         v = ufl.TestFunction(V)
-        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
-        conductivity = self.problem.material.conductivity
-        k = conductivity if callable(conductivity) else (lambda T: fem.Constant(msh, PETSc.ScalarType(conductivity)))
         self.alpha = [fem.Constant(msh, PETSc.ScalarType(0.0)) for _ in range(self.order + 1)]
         self.history = [fem.Function(V, name=f"T_{j}") for j in range(1, self.order + 1)]
         u = self.u
         rate = self.alpha[0] * u + sum(a * w for a, w in zip(self.alpha[1:], self.history))
-        R = c * rate * v * dx + k(u) * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx
+        R = forms.mass(self.c, rate, v, dx) + forms.conduction(self.conductivity(u), u, v, dx)
         if self.has_load:
-            R = R - self._load(self.f_new, self.q_new, v)
-        fem.form(R)
-        fem.form(ufl.derivative(R, u))
-        return R
+            R = R - self._load(u, "new", v)
+        J = self._jacobian(R, 1.0)
+        self._form(R)
+        self._form(J)
+        return R, J
 
     def solve_at(self, ends: FloatArray) -> tuple[FloatArray, dict[str, int]]:
         """March through the step ends ``ends``; the owned DOF values at the output times and counters."""
@@ -139,8 +138,7 @@ class GradedBdf(FemDolfinx):
                 a.value = alpha[j] if j <= q else 0.0
             for j, w in enumerate(self.history):
                 w.x.array[:] = states[-1 - j] if j < q else 0.0
-            if self.has_load:
-                self._set_loads(float(t), self.f_new, self.q_new)
+            self._update_data(float(t))
             self.u.x.array[:] = extrapolate(past, states[-q:][::-1], t) if n > 0 else states[-1]
             if self.bcs:
                 self._set_dirichlet(float(t))

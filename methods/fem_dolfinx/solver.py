@@ -1,37 +1,51 @@
 """The solver ``fem-dolfinx``: DOLFINx 0.11 Lagrange P1/P2 with the theta scheme.
 
-The weak form of :math:`\\rho c\\,T_t = \\nabla\\cdot(k(T)\\nabla T) + s` with Dirichlet data
-:math:`T = g` on :math:`\\Gamma_D` and outward flux :math:`k\\,\\partial_n T = q` on the
-Neumann sides :math:`\\Gamma_N` is: find :math:`T_h(t) \\in V_h` (Lagrange P1/P2),
+The weak form of :math:`\\rho c(x)\\,T_t = \\nabla\\cdot(k(x, T)\\nabla T) + s` with Dirichlet data
+:math:`T = g` on :math:`\\Gamma_D` and the heat entering through the other sides,
+:math:`k\\,\\partial_n T = q(x, t, T)`, is: find :math:`T_h(t) \\in V_h` (Lagrange P1/P2),
 :math:`T_h = g_h` on :math:`\\Gamma_D`, with
 
-.. math::  \\int_\\Omega \\rho c\\,\\dot T_h v + \\int_\\Omega k(T_h)\\nabla T_h\\cdot\\nabla v
-           = \\int_\\Omega s_h v + \\sum_{\\Gamma_N}\\int_{\\Gamma_N} q_h v\\,ds
+.. math::  \\int_\\Omega \\rho c\\,\\dot T_h v + \\int_\\Omega k(x, T_h)\\nabla T_h\\cdot\\nabla v
+           = \\int_\\Omega s\\,v + \\sum_{\\Gamma}\\int_{\\Gamma} q(x, t, T_h)\\,v\\,ds
            \\qquad \\forall v \\in V_h^0 ,
 
-where :math:`g_h, s_h, q_h` are the Lagrange interpolants of the problem's fields (the DOLFINx
-idiom for Python data: nodal values at the DOF coordinates; :math:`q_h` of each side lives on
-that side's DOFs only). The theta scheme (``theta = 1`` backward Euler, ``0.5`` Crank-Nicolson)
-with :math:`M = \\int \\rho c\\,\\phi_j\\phi_i`, :math:`K = \\int k\\nabla\\phi_j\\cdot\\nabla\\phi_i`
-and the load :math:`F(t)` reads
+where a side's :math:`q` is the sum of its flux conditions: ``Neumann`` :math:`q = q_N(x, t)`,
+``Convection`` :math:`q = -h\\,(T - T_\\infty)` (a Robin condition: :math:`\\int h\\,T v\\,ds` joins the
+matrix, :math:`\\int h\\,T_\\infty v\\,ds` the load), ``Radiation`` :math:`q = -\\varepsilon\\sigma(T^4 - T_\\infty^4)`
+(forms in :mod:`.forms`, each side a tag of one facet ``meshtags``). Regions give each point its
+material (``problem.conductivity(T, x)``, ``problem.heat_capacity(x)``); :math:`T_h` and the
+flux are continuous across their interfaces by the weak form itself.
 
-.. math::  (M + \\theta h K)\\,T^{n+1} = (M - (1-\\theta) h K)\\,T^n
+The data: ``data="quadrature"`` (the default) evaluates the source and every boundary datum at
+the quadrature points (functions of quadrature spaces on the cells and on submeshes of the
+sides' facets, :mod:`.quadrature`); ``data="interpolation"`` interpolates them into
+:math:`V_h` (their nodal values; a side's data on that side's DOFs only). The rule is
+scikit-fem's of degree ``quadrature_degree`` (default: scikit-fem's, twice the element's total
+degree), so that ``fem-dolfinx`` and ``fem-skfem`` integrate the same sums. Space-dependent
+materials are always taken at the quadrature points; forms of polynomials (the mass and
+conduction matrices of constants, a k(T) written in UFL) are integrated exactly by FFCx.
+
+The theta scheme (``theta = 1`` backward Euler, ``0.5`` Crank-Nicolson) with
+:math:`M = \\int \\rho c\\,\\phi_j\\phi_i`, :math:`K = \\int k\\nabla\\phi_j\\cdot\\nabla\\phi_i`, the Robin matrix
+:math:`R(t) = \\sum\\int h(x, t)\\,\\phi_j\\phi_i\\,ds` and the load :math:`F(t)` reads, for a linear problem,
+
+.. math::  (M + \\theta h [K + R(t^{n+1})])\\,T^{n+1} = (M - (1-\\theta) h [K + R(t^n)])\\,T^n
            + h\\,[\\theta F(t^{n+1}) + (1-\\theta) F(t^n)],
 
 with the Dirichlet rows replaced by :math:`T^{n+1} = g_h(t^{n+1})` and the known columns
-lifted to the right-hand side (``apply_lifting`` / ``set_bc``). For constant :math:`k` the
-matrices :math:`A = M + \\theta hK` and :math:`B = M - (1-\\theta)hK` are assembled and
-:math:`A` factorised once per step size; a step is then one product :math:`BT^n`, the lifting
-(a cached vector while :math:`g_h` does not change) and one solve. The load is assembled again
-only when the interpolated source or flux changes. For :math:`k(T)` every step is a
-nonlinear problem solved by Newton's method (PETSc SNES through
-``dolfinx.fem.petsc.NonlinearProblem``, exact Jacobian from UFL).
+lifted to the right-hand side (``apply_lifting`` / ``set_bc``). The matrices
+:math:`A = M + \\theta h(K + R)` and :math:`B = M - (1-\\theta)h(K + R)` are assembled and :math:`A`
+factorised once per step size while :math:`R` does not change; a step is then one product
+:math:`BT^n`, the lifting (a cached vector while :math:`g_h` does not change) and one solve. The
+load is assembled again only when the data change. For a conductivity that depends on T or
+radiation every step is a nonlinear problem solved by Newton's method (PETSc SNES through
+``dolfinx.fem.petsc.NonlinearProblem``): a k(T) written in UFL and the fluxes are
+differentiated by UFL; a k(x, T) given by numpy is sampled at the quadrature points from the
+current iterate before each residual, and its :math:`\\partial_T k` enters the Jacobian by
+:func:`~methods.fem_dolfinx.forms.conduction_derivative`.
 
 On the meshes of :func:`~methods.fem_dolfinx.mesh.structured_mesh` ``fem-dolfinx`` and
 ``fem-skfem`` solve the same discrete system on intervals, quadrilaterals and triangles.
-(``fem-skfem`` integrates the source and the fluxes at quadrature points instead of
-interpolating them; for data in the FE space, constants for instance, the loads agree exactly,
-otherwise they differ by the interpolation error, :math:`O(h^{p+1})`.)
 
 The initial state is the interpolant of the initial field at every DOF, Dirichlet DOFs
 included (as in ``fem-skfem``); the Dirichlet values enter from the first step on.
@@ -52,19 +66,24 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from comparison.problem import Dirichlet, Problem
+from comparison.problem import Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
 
 from ..fem_common import CELL_CHOICES, CELLS, LagrangeFem
 from ..schedule import rannacher_steps, time_steps
+from . import forms
+from .data import CellMaterial, Datum
 from .mesh import DIAGONALS, PointEvaluator, structured_mesh
+from .quadrature import FACET_CELLS, Samples, default_quadrature_degree, lagrange_samples, quadrature_samples
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Options prefix of the PETSc objects of this solver.
 _PREFIX = "heatbench_fem_dolfinx_"
+#: How the source and the boundary data enter the forms (the ``data`` parameter).
+DATA_CHOICES: tuple[str, ...] = ("quadrature", "interpolation")
 
 
 class ConvergenceError(RuntimeError):
@@ -90,6 +109,14 @@ def _ufl_conductivity_problem(problem: Problem) -> str | None:
     return f"k(T) applied to a UFL coefficient returned {type(k).__name__}, not a UFL expression"
 
 
+def conductivity_in_ufl(problem: Problem) -> bool:
+    """True when the conductivity is one number or one k(T) that UFL can differentiate (no regions, no x):
+    then it is written into the forms; otherwise it is sampled at the quadrature points."""
+    m = problem.material
+    if problem.regions or m.space_dependent:
+        return False
+    return not callable(m.conductivity) or _ufl_conductivity_problem(problem) is None
+
 
 # -- the solver ------------------------------------------------------------------------------
 @dataclass
@@ -98,17 +125,31 @@ class _ThetaSystem:
 
     h: float
     theta: float
-    A: Any  # PETSc Mat: M + theta h K, Dirichlet rows and columns replaced by the identity
-    B: Any  # PETSc Mat: M - (1 - theta) h K
+    A: Any  # PETSc Mat: M + theta h (K + R), Dirichlet rows and columns replaced by the identity
+    B: Any  # PETSc Mat: M - (1 - theta) h (K + R)
     ksp: Any  # PETSc KSP on A
     lift: Any  # PETSc Vec: -A_{:,D} g for g = lift_g
     lift_g: FloatArray | None = None
     nnz: int = 0
 
 
+@dataclass(frozen=True)
+class _FluxTerm:
+    """One flux condition on one side: its facet tag and its fields as :class:`~.data.Datum` s."""
+
+    side: str
+    tag: int
+    condition: FluxCondition
+    data: Mapping[str, Datum]
+
+    def at(self, level: str) -> tuple[int, FluxCondition, dict[str, Any]]:
+        """``(tag, condition, UFL coefficients)`` at ``level`` "new" or "old", for :func:`~.forms.boundary_load`."""
+        return self.tag, self.condition, {name: getattr(d, level) for name, d in self.data.items()}
+
+
 @register_solver
 class FemDolfinx(LagrangeFem):
-    """DOLFINx 0.11 Lagrange P1/P2 with the theta scheme; Newton (SNES) for k(T); MPI-parallel.
+    """DOLFINx 0.11 Lagrange P1/P2 with the theta scheme; Newton (SNES) for k(T) and radiation; MPI-parallel.
 
     Parameters
     ----------
@@ -127,6 +168,14 @@ class FemDolfinx(LagrangeFem):
     startup_steps : int
         Rannacher start-up: the first ``startup_steps`` steps are each taken as two backward
         Euler half steps (0: none). Keeps Crank-Nicolson second order after rough data.
+    data : "quadrature" | "interpolation"
+        The source and the boundary data (Neumann fluxes, h and ambient of convection,
+        emissivity and ambient of radiation): evaluated at the quadrature points, or
+        interpolated into the FE space. Numbers are constants either way.
+    quadrature_degree : int or None
+        Degree of the quadrature rule (scikit-fem's) of the data, of space-dependent materials
+        and of the boundary fluxes; None: scikit-fem's default, twice the element's total
+        degree (2p; 2p dim on quadrilaterals and hexahedra).
     linear_solver : "lu" | "cg"
         ``"lu"``: PETSc ``preonly`` + LU, factorised once per step size. ``"cg"``: CG
         preconditioned by algebraic multigrid, hypre BoomerAMG when this PETSc has hypre, else
@@ -146,13 +195,14 @@ class FemDolfinx(LagrangeFem):
 
     Counters (:data:`comparison.records.COUNTERS`): ``steps``, ``dofs``, ``nnz`` (of the system
     matrix), ``factorizations``, ``nonlinear_iterations`` (Newton's, summed over the steps) and,
-    for k(T), ``nonlinear_solver`` (``"newton"``); besides them ``cells`` and ``mpi_size``.
+    for nonlinear problems, ``nonlinear_solver`` (``"newton"``); besides them ``cells`` and ``mpi_size``.
     """
 
     name = "fem-dolfinx"
     positive = ("dt", "linear_tol", "nonlinear_tol")
-    description = "DOLFINx 0.11 Lagrange P1/P2 FEM, theta scheme, Newton (SNES) for k(T), MPI"
+    description = "DOLFINx 0.11 Lagrange P1/P2 FEM, theta scheme, Newton (SNES) for k(T) and radiation, MPI"
     requires = ("dolfinx", "petsc4py", "mpi4py", "ufl")
+    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions"})
     parameters = {
         "degree": 1,
         "cell": "auto",
@@ -160,6 +210,8 @@ class FemDolfinx(LagrangeFem):
         "theta": 1.0,
         "dt": 1e-4,
         "startup_steps": 0,
+        "data": "quadrature",
+        "quadrature_degree": None,
         "linear_solver": "lu",
         "lu_package": "auto",
         "linear_tol": 1e-12,
@@ -170,19 +222,32 @@ class FemDolfinx(LagrangeFem):
         "degree": (1, 2),
         "cell": CELL_CHOICES,
         "diagonal": DIAGONALS,
+        "data": DATA_CHOICES,
         "linear_solver": ("lu", "cg"),
         "lu_package": ("auto", "petsc", "mumps", "superlu_dist"),
     }
 
+    @classmethod
+    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The defaults merged with ``params``; ``quadrature_degree`` must be None or a positive integer."""
+        p = super().resolve(params)
+        q = p["quadrature_degree"]
+        if q is not None:
+            if not (float(q).is_integer() and q >= 1):
+                raise ParameterError(f"{cls.name}: quadrature_degree={q!r} must be a positive integer (or None)")
+            p["quadrature_degree"] = int(q)
+        return p
+
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
-        """Any 1D-3D box problem with a fitting ``cell``; k(T) must be expressible in UFL (arithmetic on T)."""
+        """Any 1D-3D box problem with a fitting ``cell`` whose flux conditions are Neumann,
+        convection or radiation; a k(T) that UFL cannot act on is sampled at quadrature points."""
         ok, reason = super().supports(problem)
         if not ok:
             return ok, reason
-        if not problem.is_linear:
-            reason = _ufl_conductivity_problem(problem)
-            if reason:
-                return False, reason
+        for side in problem.domain.sides:
+            for cond in problem.flux_conditions(side):
+                if type(cond) not in forms.FLUX_FIELDS:
+                    return False, f"the flux condition {type(cond).__name__} on {side!r} has no UFL form here"
         return True, None
 
     # -- setup ---------------------------------------------------------------------------
@@ -202,15 +267,21 @@ class FemDolfinx(LagrangeFem):
         imap = self.V.dofmap.index_map
         self.n_owned, self.n_dofs = imap.size_local, imap.size_global
         self.x_local = self.V.tabulate_dof_coordinates()[:, : problem.dim].T.copy()  # (dim, owned + ghosts)
-        self._locate_sides()
-        self._setup_dirichlet()
-        self._setup_loads()
+        q = p["quadrature_degree"]
+        self.quadrature_degree = default_quadrature_degree(self.cell, p["degree"]) if q is None else int(q)
         self.u = fem.Function(self.V, name="T")  # T^n, overwritten by T^{n+1}
+        self.u_old = fem.Function(self.V, name="T_old")
         self._systems: dict[tuple[float, float], _ThetaSystem] = {}
+        self._system_key: tuple[int, ...] = ()
+        self.factorizations = 0
         with self.jit():
-            residual = self._compile_linear() if problem.is_linear else self._compile_nonlinear()
-        if residual is not None:
-            self.newton = self._newton_solver(residual)  # finds the compiled forms in the JIT cache
+            self._locate_sides()
+            self._setup_dirichlet()
+            self._setup_material()
+            self._setup_data()
+            compiled = self._compile_linear() if problem.is_linear else self._compile_nonlinear()
+        if compiled is not None:
+            self.newton = self._newton_solver(*compiled)  # finds the compiled forms in the JIT cache
 
     def _locate_sides(self) -> None:
         """Boundary facets per side, facet tags (side i has tag i + 1) and the measures."""
@@ -229,8 +300,10 @@ class FemDolfinx(LagrangeFem):
         tags = np.concatenate([np.full(self.side_facets[s].size, self.side_ids[s], np.int32) for s in domain.sides])
         order = np.argsort(facets, kind="stable")
         tagged = mesh.meshtags(msh, fdim, facets[order], tags[order])
-        self.ds = ufl.Measure("ds", domain=msh, subdomain_data=tagged)
+        self.ds = ufl.Measure("ds", domain=msh, subdomain_data=tagged,
+                              metadata={"quadrature_degree": self.quadrature_degree})
         self.dx = ufl.Measure("dx", domain=msh)
+        self.entity_maps: list[Any] = []  # of the facet submeshes that carry boundary data
 
     def _side_dofs(self, side: str) -> npt.NDArray[np.int32]:
         from dolfinx import fem
@@ -265,29 +338,105 @@ class FemDolfinx(LagrangeFem):
         self.g = fem.Function(self.V, name="g")
         self.bcs = [fem.dirichletbc(self.g, self.dirichlet_dofs)] if self.dirichlet_dofs.size else []
 
-    def _setup_loads(self) -> None:
-        """Functions for the interpolated source and side fluxes at the old and new time."""
+    # -- materials and data ----------------------------------------------------------------
+    def _cell_samples(self) -> Samples:
+        """The quadrature space of the cells (built once)."""
+        if getattr(self, "_cell_q", None) is None:
+            self._cell_q = quadrature_samples(self.msh, self.cell, self.quadrature_degree, self.problem.dim)
+        return self._cell_q
+
+    def _side_samples(self, side: str) -> Samples:
+        """Where a side's fields are evaluated: the quadrature points of the side's facets (a submesh),
+        or, with ``data="interpolation"`` and in 1D (a point), the side's Lagrange nodes."""
+        cache: dict[str, Samples] = self.__dict__.setdefault("_side_q", {})
+        if side not in cache:
+            if self.params["data"] == "interpolation" or self.problem.dim == 1:
+                cache[side] = lagrange_samples(self.V, self.problem.dim, self._side_dofs(side))
+            else:
+                from dolfinx import mesh
+
+                fdim = self.msh.topology.dim - 1
+                sub, entity_map, _, _ = mesh.create_submesh(self.msh, fdim, self.side_facets[side].astype(np.int32))
+                self.entity_maps.append(entity_map)
+                cache[side] = quadrature_samples(sub, FACET_CELLS[self.cell], self.quadrature_degree, self.problem.dim)
+        return cache[side]
+
+    def _setup_material(self) -> None:
+        """:math:`\\rho c` and :math:`k` as UFL: constants and a UFL k(T) as they are, anything that depends
+        on x (or a k(T) that UFL cannot act on) at the quadrature points (:class:`~.data.CellMaterial`)."""
         from dolfinx import fem
+        from petsc4py import PETSc
 
-        problem = self.problem
-        self.flux_sides = [s for s in problem.neumann_sides
-                           if callable(problem.condition(s).flux) or float(problem.condition(s).flux) != 0.0]
-        self.flux_dofs = {s: self._side_dofs(s) for s in self.flux_sides}
-        self.has_load = problem.has_source or bool(self.flux_sides)
-        self.f_new, self.f_old = fem.Function(self.V), fem.Function(self.V)
-        self.q_new = {s: fem.Function(self.V) for s in self.flux_sides}
-        self.q_old = {s: fem.Function(self.V) for s in self.flux_sides}
-        self._load_values: FloatArray | None = None
+        problem, m = self.problem, self.problem.material
+        self.k_in_ufl = conductivity_in_ufl(problem)
+        c_number = not problem.regions and not m.varying_heat_capacity
+        self.material = None
+        if not (self.k_in_ufl and c_number):
+            self.material = CellMaterial(problem, self._cell_samples(), self.u, self.u_old)
+        self.c = fem.Constant(self.msh, PETSc.ScalarType(m.heat_capacity)) if c_number else self.material.c
 
-    def _load(self, f: Any, q: Mapping[str, Any], v: Any) -> Any:
-        """The UFL load :math:`\\int s_h v + \\sum_{\\Gamma_N} \\int q_h v\\,ds` (None without one)."""
-        terms = [f * v * self.dx] if self.problem.has_source else []
-        terms += [q[s] * v * self.ds(self.side_ids[s]) for s in self.flux_sides]
+    def conductivity(self, w: Any, level: str = "new") -> Any:
+        """:math:`k` as a UFL expression at temperature ``w`` (``self.u`` at "new", ``self.u_old`` at "old")."""
+        k = self.problem.material.conductivity
+        if self.k_in_ufl:
+            from dolfinx import fem
+            from petsc4py import PETSc
+
+            return k(w) if callable(k) else fem.Constant(self.msh, PETSc.ScalarType(k))
+        assert self.material is not None
+        return self.material.k if level == "new" else self.material.k_old
+
+    def _setup_data(self) -> None:
+        """The source and every flux condition's fields as :class:`~.data.Datum` s (insulated sides left out)."""
+        problem, quadrature = self.problem, self.params["data"] == "quadrature"
+        self.source = None
+        if problem.has_source:
+            samples = self._cell_samples() if quadrature else lagrange_samples(self.V, problem.dim)
+            self.source = Datum(problem.source, self.msh, samples if callable(problem.source) else None)
+        self.flux_terms: list[_FluxTerm] = []
+        for side in problem.flux_sides:
+            for cond in problem.flux_conditions(side):
+                if isinstance(cond, Neumann) and not callable(cond.flux) and float(cond.flux) == 0.0:
+                    continue  # insulated: no term
+                data = {name: Datum(getattr(cond, name), self.msh,
+                                    self._side_samples(side) if callable(getattr(cond, name)) else None)
+                        for name in forms.FLUX_FIELDS[type(cond)]}
+                self.flux_terms.append(_FluxTerm(side, self.side_ids[side], cond, data))
+        self.data = ([self.source] if self.source is not None else []) + [d for f in self.flux_terms
+                                                                           for d in f.data.values()]
+        self.robin_data = [d for f in self.flux_terms if not isinstance(f.condition, Neumann) for d in f.data.values()]
+        self.has_load = bool(self.source is not None or self.flux_terms)
+
+    def _update_data(self, t: float) -> bool:
+        """Every varying datum at ``t`` into its ``new`` level; True if any changed."""
+        changed = [d.update(t) for d in self.data]
+        return any(changed)
+
+    def _advance_data(self) -> None:
+        for d in self.data:
+            d.advance()
+
+    def _load(self, w: Any, level: str, v: Any) -> Any:
+        """:math:`L(w; v) = \\int s\\,v + \\sum_{\\Gamma}\\int_\\Gamma q(w)\\,v\\,ds`, the data at ``level`` (None: no load)."""
+        terms = [getattr(self.source, level) * v * self.dx] if self.source is not None else []
+        flux = forms.boundary_load([f.at(level) for f in self.flux_terms], w, v, self.ds)
+        if flux is not None:
+            terms.append(flux)
         return sum(terms[1:], terms[0]) if terms else None
 
+    def _form(self, a: Any) -> Any:
+        from dolfinx import fem
+
+        return fem.form(a, entity_maps=self.entity_maps or None)
+
+    # -- the forms -------------------------------------------------------------------------
     def _compile_linear(self) -> None:
-        """One bilinear form :math:`a_\\beta(T, v) = \\int c\\,Tv + \\beta\\int k\\nabla T\\cdot\\nabla v`:
-        ``A`` is :math:`a_{\\theta h}`, ``B`` is :math:`a_{-(1-\\theta)h}`; and the load form."""
+        """One bilinear form per data level, :math:`a_\\beta(T, v) = \\int c\\,Tv + \\beta[\\int k\\nabla T\\cdot\\nabla v
+        + \\sum\\int h\\,Tv\\,ds]`: ``A`` is :math:`a_{\\theta h}` at the new level, ``B`` is :math:`a_{-(1-\\theta)h}`
+        at the old one; and the load form :math:`F(v) = \\int s\\,v + \\sum\\int (q_N + hT_\\infty)\\,v\\,ds`.
+
+        A convective flux is affine in T: ``ufl.lhs`` / ``ufl.rhs`` split :math:`\\int q(T)\\,v\\,ds`
+        into the Robin matrix and the load."""
         import ufl
         from dolfinx import fem
         from dolfinx.fem import petsc as fem_petsc
@@ -295,22 +444,42 @@ class FemDolfinx(LagrangeFem):
 
         msh, V, dx = self.msh, self.V, self.dx
         T, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
-        k = fem.Constant(msh, PETSc.ScalarType(self.problem.material.conductivity))
         self.beta = fem.Constant(msh, PETSc.ScalarType(0.0))
-        self.a_form = fem.form(c * T * v * dx + self.beta * k * ufl.inner(ufl.grad(T), ufl.grad(v)) * dx)
-        load = self._load(self.f_new, self.q_new, v)
-        self.load_form = fem.form(load) if load is not None else None
+        k = self.conductivity(T)
+
+        def bilinear(level: str) -> Any:
+            a = forms.mass(self.c, T, v, dx) + forms.conduction(self.beta * k, T, v, dx)
+            flux = forms.boundary_load([f.at(level) for f in self.flux_terms], T, v, self.ds)
+            robin = ufl.lhs(flux) if flux is not None else None
+            return a if robin is None or robin.empty() else a - self.beta * robin
+
+        self.a_form = self._form(bilinear("new"))
+        varying = any(d.varies for d in self.robin_data)
+        self.b_form = self._form(bilinear("old")) if varying else self.a_form
+        load = self._affine_load(T, v)
+        self.load_form = self._form(load) if load is not None else None
         self.load_vecs = [fem_petsc.create_vector(V), fem_petsc.create_vector(V)] if load is not None else None
         return None
 
-    def _compile_nonlinear(self) -> Any:
-        """The theta-scheme residual with k(T) in UFL (returned; its form and Jacobian are compiled).
+    def _affine_load(self, T: Any, v: Any) -> Any:
+        """The part of :meth:`_load` without T, at the new level (None without one)."""
+        import ufl
+
+        load = self._load(T, "new", v)
+        if load is None:
+            return None
+        F = -ufl.rhs(load) if self.flux_terms else load
+        return None if F.empty() else F
+
+    def _compile_nonlinear(self) -> tuple[Any, Any]:
+        """The theta-scheme residual and its Jacobian (returned; both compiled).
 
         .. math:: R(T; v) = \\int c\\,(T - T^n) v + h\\int [\\theta k(T)\\nabla T
-                  + (1-\\theta) k(T^n)\\nabla T^n]\\cdot\\nabla v - h[\\theta L^{n+1}(v) + (1-\\theta) L^n(v)]
+                  + (1-\\theta) k(T^n)\\nabla T^n]\\cdot\\nabla v - h[\\theta L^{n+1}(T; v) + (1-\\theta) L^n(T^n; v)]
 
-        The Jacobian is UFL's Gateaux derivative of R (exact Newton).
+        with :math:`L` the source and the boundary fluxes (:meth:`_load`). The Jacobian is UFL's
+        Gateaux derivative of R (exact Newton), plus :math:`h\\theta\\int \\partial_T k\\,\\delta T\\,\\nabla T\\cdot\\nabla v`
+        for a conductivity sampled at the quadrature points.
         """
         import ufl
         from dolfinx import fem
@@ -318,25 +487,34 @@ class FemDolfinx(LagrangeFem):
 
         msh, V, dx = self.msh, self.V, self.dx
         v = ufl.TestFunction(V)
-        c = fem.Constant(msh, PETSc.ScalarType(self.problem.material.heat_capacity))
         self.h_c = fem.Constant(msh, PETSc.ScalarType(self.params["dt"]))
         self.theta_c = fem.Constant(msh, PETSc.ScalarType(self.params["theta"]))
-        self.u_old = fem.Function(V, name="T_old")
-        k = self.problem.material.conductivity
         u, u0, h, th = self.u, self.u_old, self.h_c, self.theta_c
-        R = (c * (u - u0) * v * dx
-             + h * th * k(u) * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx
-             + h * (1 - th) * k(u0) * ufl.inner(ufl.grad(u0), ufl.grad(v)) * dx)
+        R = (forms.mass(self.c, u - u0, v, dx)
+             + forms.conduction(h * th * self.conductivity(u, "new"), u, v, dx)
+             + forms.conduction(h * (1 - th) * self.conductivity(u0, "old"), u0, v, dx))
         if self.has_load:
-            load_new, load_old = self._load(self.f_new, self.q_new, v), self._load(self.f_old, self.q_old, v)
-            R = R - h * th * load_new - h * (1 - th) * load_old
-        fem.form(R)
-        fem.form(ufl.derivative(R, u))
-        return R
+            R = R - h * th * self._load(u, "new", v) - h * (1 - th) * self._load(u0, "old", v)
+        J = self._jacobian(R, h * th)
+        self._form(R)
+        self._form(J)
+        return R, J
 
-    def _newton_solver(self, R: Any) -> Any:
-        """``NonlinearProblem`` (SNES ``newtonls``, no line search, LU) with the max-norm update test."""
-        from dolfinx.fem.petsc import NonlinearProblem
+    def _jacobian(self, R: Any, factor: Any) -> Any:
+        """:math:`\\partial R/\\partial T`: UFL's derivative, plus ``factor`` times :func:`~.forms.conduction_derivative`
+        for a temperature-dependent conductivity sampled at the quadrature points."""
+        import ufl
+
+        J = ufl.derivative(R, self.u)
+        if self.material is not None and not self.k_in_ufl and self.material.temperature_dependent:
+            du, v = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
+            J = J + forms.conduction_derivative(factor * self.material.dk, self.u, du, v, self.dx)
+        return J
+
+    def _newton_solver(self, R: Any, J: Any) -> Any:
+        """``NonlinearProblem`` (SNES ``newtonls``, no line search, LU) with the max-norm update test;
+        a conductivity at the quadrature points is sampled from each iterate before its residual."""
+        from dolfinx.fem.petsc import NonlinearProblem, assemble_residual
         from petsc4py import PETSc
 
         options = {
@@ -349,8 +527,8 @@ class FemDolfinx(LagrangeFem):
         }
         if self.lu_package == "petsc":
             options["pc_factor_mat_ordering_type"] = "nd"
-        problem = NonlinearProblem(R, self.u, bcs=self.bcs, petsc_options_prefix=_PREFIX + "newton_",
-                                   petsc_options=options)
+        problem = NonlinearProblem(R, self.u, bcs=self.bcs, J=J, petsc_options_prefix=_PREFIX + "newton_",
+                                   petsc_options=options, entity_maps=self.entity_maps or None)
         tol, max_it = self.params["nonlinear_tol"], self.params["max_iterations"]
         reasons = PETSc.SNES.ConvergedReason
 
@@ -365,6 +543,18 @@ class FemDolfinx(LagrangeFem):
             return reasons.DIVERGED_MAX_IT if it >= max_it else reasons.ITERATING
 
         problem.solver.setConvergenceTest(converged)
+        material = self.material
+        if material is not None and material.temperature_dependent:
+            from dolfinx.fem.petsc import assign
+
+            def residual(snes: Any, x: Any, b: Any, **ctx: Any) -> None:
+                x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+                assign(x, self.u)
+                material.sample("new")  # k and dk/dT at this iterate; the Jacobian follows at the same x
+                assemble_residual(snes, x, b, **ctx)
+
+            ctx = {"u": self.u, "residual": problem.F, "jacobian": problem.J, "bcs": self.bcs}
+            problem.solver.setFunction(residual, problem.b, kargs=ctx)
         return problem
 
     # -- pieces of the step ----------------------------------------------------------------
@@ -376,21 +566,6 @@ class FemDolfinx(LagrangeFem):
         self.g.x.array[self.dirichlet_dofs] = values
         return values
 
-    def _set_loads(self, t: float, f: Any, q: Mapping[str, Any]) -> bool:
-        """Interpolate the source and the fluxes at ``t`` into ``f`` and ``q``; True if they changed."""
-        parts = []
-        if self.problem.has_source:
-            f.x.array[:] = self.problem.source_values(self.x_local, t)
-            parts.append(f.x.array)
-        for s in self.flux_sides:
-            d = self.flux_dofs[s]
-            q[s].x.array[d] = self.problem.condition(s)(self.x_local[:, d], t)
-            parts.append(q[s].x.array[d])
-        values = np.concatenate(parts) if parts else np.zeros(0)
-        changed = self._load_values is None or not np.array_equal(values, self._load_values)
-        self._load_values = values.copy()
-        return changed
-
     def _assemble_load(self, vec: Any) -> None:
         from dolfinx.fem import petsc as fem_petsc
         from petsc4py import PETSc
@@ -401,10 +576,15 @@ class FemDolfinx(LagrangeFem):
         vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def system(self, h: float, theta: float) -> _ThetaSystem:
-        """Assemble :math:`A = M + \\theta hK` (Dirichlet rows of the identity), :math:`B = M - (1-\\theta)hK`,
-        and factorise A (or set up CG + AMG); cached per ``(h, theta)``."""
-        key = (float(f"{h:.12g}"), float(theta))
-        found = self._systems.get(key)
+        """Assemble :math:`A = M + \\theta h(K + R^{n+1})` (Dirichlet rows of the identity),
+        :math:`B = M - (1-\\theta)h(K + R^n)`, and factorise A (or set up CG + AMG); cached per
+        ``(h, theta)`` while the Robin data do not change."""
+        key = tuple(v for d in self.robin_data for v in (d.version, d.old_version))
+        if key != self._system_key:
+            self._systems.clear()
+            self._system_key = key
+        step = (float(f"{h:.12g}"), float(theta))
+        found = self._systems.get(step)
         if found is not None:
             return found
         from dolfinx.fem import petsc as fem_petsc
@@ -414,10 +594,10 @@ class FemDolfinx(LagrangeFem):
         A = fem_petsc.assemble_matrix(self.a_form, bcs=self.bcs)
         A.assemble()
         self.beta.value = -(1.0 - theta) * h
-        B = fem_petsc.assemble_matrix(self.a_form)
+        B = fem_petsc.assemble_matrix(self.b_form)
         B.assemble()
         ksp = PETSc.KSP().create(self.comm)
-        ksp.setOptionsPrefix(f"{_PREFIX}{len(self._systems)}_")
+        ksp.setOptionsPrefix(f"{_PREFIX}{self.factorizations}_")
         ksp.setOperators(A)
         pc = ksp.getPC()
         if self.params["linear_solver"] == "lu":
@@ -436,12 +616,14 @@ class FemDolfinx(LagrangeFem):
             else:
                 pc.setType(PETSc.PC.Type.GAMG)
         ksp.setUp()
+        self.factorizations += 1
         nnz = int(A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"])
-        self._systems[key] = found = _ThetaSystem(h, theta, A, B, ksp, fem_petsc.create_vector(self.V), nnz=nnz)
+        self._nnz = max(getattr(self, "_nnz", 0), nnz)
+        self._systems[step] = found = _ThetaSystem(h, theta, A, B, ksp, fem_petsc.create_vector(self.V), nnz=nnz)
         return found
 
     def _lifting(self, s: _ThetaSystem, g: FloatArray) -> Any:
-        """:math:`-A_{:,D}\\,g` by ``apply_lifting``, recomputed only when ``g`` changes."""
+        """:math:`-A_{:,D}\\,g` by ``apply_lifting``, recomputed only when ``g`` (or A) changes."""
         if s.lift_g is not None and np.array_equal(s.lift_g, g):
             return s.lift
         from dolfinx.fem import petsc as fem_petsc
@@ -474,9 +656,11 @@ class FemDolfinx(LagrangeFem):
         self.u.x.scatter_forward()
 
     def nonlinear_step(self, h: float, theta: float, t: float) -> int:
-        """One theta step to ``t`` with k(T) by Newton's method; returns the iterations."""
+        """One theta step to ``t`` by Newton's method; returns the iterations."""
         self.h_c.value, self.theta_c.value = h, theta
         self.u_old.x.array[:] = self.u.x.array
+        if self.material is not None and theta < 1.0:
+            self.material.sample("old")
         if self.bcs:
             self._set_dirichlet(t)
             self.u.x.array[self.dirichlet_dofs] = self.g.x.array[self.dirichlet_dofs]
@@ -511,18 +695,18 @@ class FemDolfinx(LagrangeFem):
         self.u.x.array[:] = problem.initial_values(self.x_local)
         values = np.empty((len(problem.output_times), self.n_dofs))
         rhs = fem_petsc.create_vector(self.V) if linear else None
+        self._update_data(0.0)
         if linear and self.load_vecs is not None:  # F(0) into the "old" slot
-            self._set_loads(0.0, self.f_new, self.q_new)
             self._assemble_load(self.load_vecs[1])
-        elif not linear and self.has_load:
-            self._set_loads(0.0, self.f_old, self.q_old)
+        self._advance_data()
         steps = iterations = 0
         march = rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"])
         for t, h, theta, out in march:
+            changed = self._update_data(t)
             if linear:
                 if self.load_vecs is not None:
                     new, old = self.load_vecs
-                    if self._set_loads(t, self.f_new, self.q_new):
+                    if changed:
                         self._assemble_load(new)
                     else:
                         old.copy(new)
@@ -530,18 +714,13 @@ class FemDolfinx(LagrangeFem):
                 if self.load_vecs is not None:
                     self.load_vecs.reverse()  # F(t) is the old load of the next step
             else:
-                if self.has_load:
-                    self._set_loads(t, self.f_new, self.q_new)
                 iterations += self.nonlinear_step(h, theta, t)
-                if self.has_load:
-                    self.f_old.x.array[:] = self.f_new.x.array
-                    for s in self.flux_sides:
-                        self.q_old[s].x.array[:] = self.q_new[s].x.array
+            self._advance_data()
             steps += 1
             if out is not None:
                 values[out] = self._gather(self.u.x.array[: self.n_owned])
         if linear:
-            nnz = max((s.nnz for s in self._systems.values()), default=0)
+            nnz = getattr(self, "_nnz", 0)
         else:
             nnz = int(self.newton.A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"])
         counters: dict[str, Any] = {
@@ -550,7 +729,7 @@ class FemDolfinx(LagrangeFem):
             "cells": int(self.msh.topology.index_map(self.msh.topology.dim).size_global),
             "nnz": nnz,
             "nonlinear_iterations": iterations,
-            "factorizations": len(self._systems) if linear else iterations,
+            "factorizations": self.factorizations if linear else iterations,
             "mpi_size": int(self.comm.size),
         }
         if not linear:
@@ -562,4 +741,3 @@ class FemDolfinx(LagrangeFem):
             counters=counters,
             interpolator=PointEvaluator(self.V, problem.domain),
         )
-
