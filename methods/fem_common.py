@@ -16,6 +16,19 @@ CELLS: dict[int, tuple[str, ...]] = {
     3: ("hexahedron", "tetrahedron"),
 }
 CELL_CHOICES: tuple[str, ...] = ("auto", "interval", "triangle", "quadrilateral", "tetrahedron", "hexahedron")
+#: How the source and the boundary data enter the loads (parameter ``data``); the first is the default.
+DATA_CHOICES: tuple[str, ...] = ("quadrature", "interpolation")
+#: Cells whose Lagrange element Q_p is a tensor product (total degree ``dim * p``).
+TENSOR_CELLS: frozenset[str] = frozenset({"quadrilateral", "hexahedron"})
+
+
+def default_quadrature_degree(cell: str, degree: int) -> int:
+    """The degree of the quadrature rule when ``quadrature_degree`` is None: twice the total degree
+    of the element's basis functions, ``2 p`` for P_p on intervals, triangles and tetrahedra and
+    ``2 d p`` for Q_p on quadrilaterals (d = 2) and hexahedra (d = 3) (scikit-fem's default,
+    ``intorder = 2 * element.maxdeg``): exact for the mass matrix with a constant heat capacity."""
+    dim = {"interval": 1, "triangle": 2, "quadrilateral": 2, "tetrahedron": 3, "hexahedron": 3}[cell]
+    return 2 * int(degree) * (dim if cell in TENSOR_CELLS else 1)
 
 
 class LagrangeFem(Solver):

@@ -1,22 +1,53 @@
 """Lagrange finite elements with scikit-fem: P1/P2 in space, the theta scheme in time.
 
-The weak form of :math:`\\rho c\\,T_t = \\nabla\\cdot(k(T)\\nabla T) + s` with Dirichlet data
-:math:`T = g` on :math:`\\Gamma_D` and outward flux :math:`k\\,\\partial_n T = q` on
-:math:`\\Gamma_N` is: find :math:`T_h(t) \\in V_h`, :math:`T_h = g` on :math:`\\Gamma_D`, with
+The weak form of :math:`\\rho c(x)\\,T_t = \\nabla\\cdot(k(x, T)\\nabla T) + s` with Dirichlet data
+:math:`T = g` on :math:`\\Gamma_D` and the heat entering through the rest of the boundary,
+:math:`k\\,\\partial_n T = q(x, t, T)` (a Neumann flux, convection :math:`-h (T - T_\\infty)`,
+radiation :math:`-\\varepsilon\\sigma (T^4 - T_\\infty^4)`, or their sum; zero where nothing is
+prescribed), is: find :math:`T_h(t) \\in V_h`, :math:`T_h = g` on :math:`\\Gamma_D`, with
 
-.. math::  \\int_\\Omega \\rho c\\,\\dot T_h v + \\int_\\Omega k(T_h)\\nabla T_h\\cdot\\nabla v
-           = \\int_\\Omega s v + \\int_{\\Gamma_N} q v\\,ds \\qquad \\forall v \\in V_h^0 .
+.. math::  \\int_\\Omega \\rho c\\,\\dot T_h v + \\int_\\Omega k(x, T_h)\\nabla T_h\\cdot\\nabla v
+           = \\int_\\Omega s v + \\int_{\\Gamma \\setminus \\Gamma_D} q(x, t, T_h)\\, v\\,ds
+           \\qquad \\forall v \\in V_h^0 .
 
-In matrix form :math:`M\\dot T + N(T) = F(t)` with the mass matrix :math:`M = \\int \\rho c\\,\\phi_j\\phi_i`,
-the conduction term :math:`N(T) = K(T)\\,T`, :math:`K(T) = \\int k(T)\\nabla\\phi_j\\cdot\\nabla\\phi_i`, and the load
-:math:`F(t)`. The theta scheme (``theta = 1`` backward Euler, ``1/2`` Crank-Nicolson) is
+The coefficients ``problem.conductivity(T, x)`` and ``problem.heat_capacity(x)`` are evaluated at
+the quadrature points, each point in its region's material, so an interface on element edges
+is resolved exactly. In matrix form :math:`M\\dot T + N(T) - B(t, T) = F(t)` with the mass matrix
+:math:`M = \\int \\rho c\\,\\phi_j\\phi_i`, the conduction term :math:`N(T) = K(T)\\,T`,
+:math:`K(T) = \\int k(T)\\nabla\\phi_j\\cdot\\nabla\\phi_i`, the flux of the temperature-dependent
+conditions :math:`B(t, T) = \\int q(x, t, T_h)\\phi_i\\,ds`, and the load :math:`F(t)` (source and
+prescribed fluxes). The theta scheme (``theta = 1`` backward Euler, ``1/2`` Crank-Nicolson) is
 
-.. math::  M\\frac{T^{n+1}-T^n}{\\Delta t} + \\theta N(T^{n+1}) + (1-\\theta) N(T^n)
-           = \\theta F(t^{n+1}) + (1-\\theta) F(t^n),
+.. math::  M\\frac{T^{n+1}-T^n}{\\Delta t} + \\theta G(t^{n+1}, T^{n+1}) + (1-\\theta) G(t^n, T^n)
+           = \\theta F(t^{n+1}) + (1-\\theta) F(t^n), \\qquad G = N - B,
 
 solved for the free DOFs with :math:`T^{n+1} = g(t^{n+1})` on the Dirichlet DOFs (condensation).
-For constant :math:`k` the system matrix :math:`M/\\Delta t + \\theta K` is factorised once per step size;
-for :math:`k(T)` every step runs Newton (or Picard) iterations.
+
+*Linear problems* (``problem.is_linear``: k independent of T, no radiation) have an affine flux,
+:math:`q = q_0(x, t) - \\beta(x, t)\\,T` (convection: :math:`\\beta = h`, :math:`q_0 = h T_\\infty`),
+so :math:`G = (K + R(t))\\,T` with the exchange (Robin) matrix :math:`R = \\int \\beta\\,\\phi_j\\phi_i\\,ds`
+and :math:`q_0` joins the load. The system matrix :math:`M/\\Delta t + \\theta (K + R)` is factorised
+once per step size, and again only when :math:`\\beta` at the facet quadrature points changes
+(an ``h(x, t)`` that varies in time). *Nonlinear problems* (k(T), k(x, T), radiation) run Newton
+iterations every step (Jacobian :math:`M/\\Delta t + \\theta (K(T) + C(T) - \\partial B/\\partial T)`) or
+Picard (the conductivity lagged, :math:`C` left out; the boundary flux linearised by its derivative).
+
+Data (parameter ``data``; the same definitions as ``fem-dolfinx``'s). Every integral, over cells
+and over facets, uses the quadrature rule of degree ``quadrature_degree`` (default: twice the
+total degree of the basis functions, :func:`~methods.fem_common.default_quadrature_degree`):
+Gauss-Legendre with ``ceil((q + 1)/2)`` points per direction on intervals, quadrilaterals,
+hexahedra and on the facets of 2D cells; scikit-fem's symmetric tables on triangles and tetrahedra.
+
+- ``"quadrature"``: the source :math:`s(x_q, t)` and every boundary datum (Neumann flux, convection
+  ``h`` and ambient, radiation emissivity and ambient) are the problem's fields evaluated at the
+  quadrature points :math:`x_q`; the condition's law is applied there to :math:`T_h(x_q)`.
+- ``"interpolation"``: each of these fields is first replaced by its Lagrange interpolant in
+  :math:`V_h`, :math:`f_h = \\sum_j f(x_j, t)\\,\\phi_j` over the DOF coordinates :math:`x_j` (the source
+  on every DOF; a boundary datum on the DOFs of its side only), then integrated by the same rule
+  (so :math:`\\int s_h v`, :math:`\\int -h_h (T_h - T_{\\infty,h}) v\\,ds`, ...). Numbers stay numbers.
+
+In both, Dirichlet values and the initial state are nodal (the interpolant), and the material
+(:math:`k`, :math:`\\rho c`) is evaluated at the quadrature points.
 
 Meshes are structured boxes with ``problem.domain.grid_shape(N)`` vertices per axis:
 ``MeshLine`` (interval), ``MeshTri.init_tensor`` (each square split by the diagonal from its
@@ -27,7 +58,8 @@ face and cell centres on quadrilaterals and hexahedra), so nodal values are the 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,15 +68,16 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from comparison.problem import Box, Neumann, Problem
+from comparison.problem import Box, FluxCondition, Neumann, Problem, evaluate_field
 from comparison.registry import register_solver
 from comparison.solution import Solution
+from comparison.solver import ParameterError
 
-from .fem_common import CELL_CHOICES, LagrangeFem
+from .fem_common import CELL_CHOICES, DATA_CHOICES, LagrangeFem, default_quadrature_degree
 from .schedule import rannacher_steps, time_steps
 
 FloatArray = npt.NDArray[np.float64]
-
+IntArray = npt.NDArray[np.int64]
 
 
 class ConvergenceError(RuntimeError):
@@ -87,6 +120,34 @@ def lagrange_element(cell: str, degree: int) -> Any:
     return getattr(skfem, names[cell][degree - 1])()
 
 
+# -- the forms (scikit-fem integrands; coefficients given at the quadrature points) ------------
+def mass_integrand(u: Any, v: Any, w: Any) -> Any:
+    """:math:`m(u, v) = \\int_\\Omega \\rho c\\,u\\,v`, with ``w.rho_c`` at the quadrature points."""
+    return w.rho_c * u * v
+
+
+def conduction_integrand(u: Any, v: Any, w: Any) -> Any:
+    """:math:`a(u, v) = \\int_\\Omega k\\,\\nabla u\\cdot\\nabla v`, with ``w.k`` at the quadrature points."""
+    from skfem.helpers import dot, grad
+
+    return w.k * dot(grad(u), grad(v))
+
+
+def exchange_integrand(u: Any, v: Any, w: Any) -> Any:
+    """:math:`r(u, v) = \\int_\\Gamma \\beta\\,u\\,v\\,ds`, :math:`\\beta = -\\partial q/\\partial T` at the facet
+    quadrature points (``h`` for convection): the Robin term of an affine flux :math:`q = q_0 - \\beta T`."""
+    return w.beta * u * v
+
+
+def assemble(integrand: Callable[..., Any], basis: Any, **coefficients: FloatArray) -> sp.csr_matrix:
+    """``skfem.asm(BilinearForm(integrand), basis, ...)`` with each coefficient given as a flat array
+    over the quadrature points of ``basis`` (in the order of :attr:`QuadratureOperators.points`)."""
+    import skfem
+
+    shaped = {name: np.asarray(c, dtype=float).reshape(np.shape(basis.dx)) for name, c in coefficients.items()}
+    return skfem.asm(skfem.BilinearForm(integrand), basis, **shaped).tocsr()
+
+
 # -- quadrature operators: the forms as sparse matrices --------------------------------------
 @dataclass(frozen=True)
 class QuadratureOperators:
@@ -106,6 +167,11 @@ class QuadratureOperators:
     def load(self, f: FloatArray) -> FloatArray:
         """:math:`\\int f\\,\\phi_i` for ``f`` given at the quadrature points."""
         return self.value.T @ (self.weights * f)
+
+    def weighted_mass(self, c: FloatArray) -> sp.csr_matrix:
+        """:math:`\\int c\\,\\phi_j\\phi_i` for ``c`` given at the quadrature points (over facets: the
+        derivative of :math:`\\int q(T_h)\\phi_i\\,ds` with ``c`` = dq/dT)."""
+        return (self.value.T @ sp.diags(self.weights * c) @ self.value).tocsr()
 
     def conduction(self, kq: FloatArray) -> sp.csr_matrix:
         """:math:`K_{ij} = \\int k\\,\\nabla\\phi_j\\cdot\\nabla\\phi_i` with ``kq`` = k at the quadrature points."""
@@ -144,6 +210,88 @@ def quadrature_operators(basis: Any, gradients: bool = True) -> QuadratureOperat
     return QuadratureOperators(value, grad, np.asarray(basis.dx).ravel(), points)
 
 
+# -- data: as fields at the quadrature points, or interpolated first ---------------------------
+@dataclass(frozen=True)
+class Interpolant:
+    """The Lagrange interpolant :math:`f_h = \\sum_{j \\in \\text{dofs}} f(x_j, t)\\,\\phi_j` of a field ``f``
+    on some DOFs (the others zero), as a field at the quadrature points of ``ops``: it is called
+    with those points only, and returns :math:`f_h` there."""
+
+    field: Callable[[FloatArray, float], npt.ArrayLike]
+    dofs: IntArray
+    doflocs: FloatArray  # (dim, len(dofs)): the coordinates of those DOFs
+    ops: QuadratureOperators
+
+    def __call__(self, x: npt.ArrayLike, t: float) -> FloatArray:
+        if np.shape(x)[-1] != self.ops.value.shape[0]:
+            raise ValueError("an Interpolant is evaluated at the quadrature points it was built for")
+        nodal = np.zeros(self.ops.value.shape[1])
+        nodal[self.dofs] = evaluate_field(self.field, self.doflocs, t)
+        return self.ops.value @ nodal
+
+
+def condition_data(condition: FluxCondition) -> dict[str, Any] | None:
+    """The data of a flux condition by name (``Convection``: ``h``, ``ambient``); None for a
+    condition that is not a dataclass (its data cannot be told apart)."""
+    if not dataclasses.is_dataclass(condition):
+        return None
+    return {f.name: getattr(condition, f.name) for f in dataclasses.fields(condition)}
+
+
+def interpolated(condition: FluxCondition, interpolant: Callable[[Any], Interpolant]) -> FluxCondition:
+    """``condition`` with each datum that is a field replaced by ``interpolant(field)``; numbers stay."""
+    data = condition_data(condition)
+    if data is None:
+        raise ParameterError(f"data='interpolation' needs flux conditions with named data (dataclasses); "
+                             f"{type(condition).__name__} is not one")
+    changes = {name: interpolant(f) for name, f in data.items() if callable(f)}
+    return dataclasses.replace(condition, **changes) if changes else condition  # type: ignore[type-var]
+
+
+def is_insulation(condition: FluxCondition) -> bool:
+    """True for ``Neumann(0)``: a flux condition that adds nothing to the weak form."""
+    return isinstance(condition, Neumann) and not callable(condition.flux) and float(condition.flux) == 0.0
+
+
+@dataclass(frozen=True)
+class FluxPart:
+    """A boundary part with flux conditions, :math:`k\\,\\partial_n T = q(x, t, T)`: the facet basis and
+    quadrature of its facets, and its conditions (their data as the solver treats them)."""
+
+    name: str
+    basis: Any  # skfem.FacetBasis on the facets of the part
+    ops: QuadratureOperators
+    conditions: tuple[FluxCondition, ...]
+
+    @property
+    def depends_on_T(self) -> bool:
+        """True when a condition's flux depends on the temperature (convection, radiation)."""
+        return any(c.depends_on_T for c in self.conditions)
+
+    @property
+    def steady(self) -> bool:
+        """True when no datum is a field, so that ``q`` does not change in time."""
+        data = [condition_data(c) for c in self.conditions]
+        return all(d is not None and not any(callable(v) for v in d.values()) for d in data)
+
+    def flux(self, t: float, T: FloatArray | None = None) -> FloatArray:
+        """:math:`q(x_q, t, T_h(x_q))` at the quadrature points, summed over the conditions (``T`` None: :math:`T_h = 0`)."""
+        return self._sum(lambda c, x, Tq: c.inward_flux(x, t, Tq), T)
+
+    def flux_derivative(self, t: float, T: FloatArray | None = None) -> FloatArray:
+        """:math:`\\partial q/\\partial T (x_q, t, T_h(x_q))`, summed over the conditions."""
+        return self._sum(lambda c, x, Tq: c.d_inward_flux(x, t, Tq), T)
+
+    def _sum(self, term: Callable[[FluxCondition, FloatArray, FloatArray], FloatArray], T: FloatArray | None) -> FloatArray:
+        x = self.ops.points
+        Tq = self.ops.value @ T if T is not None else np.zeros(x.shape[1])
+        total = term(self.conditions[0], x, Tq)
+        for c in self.conditions[1:]:
+            total = total + term(c, x, Tq)
+        return total
+
+
+# -- probes -------------------------------------------------------------------------------------
 class ProbeInterpolator:
     """Evaluate the FE function with DOF values ``nodal`` at points ``x`` by ``basis.probes(x)``.
 
@@ -173,20 +321,36 @@ class ProbeInterpolator:
         return P @ np.asarray(nodal, dtype=float)
 
 
+# -- the linear step ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Exchange:
+    """The exchange (Robin) matrix :math:`R = \\sum_\\Gamma \\int \\beta\\,\\phi_j\\phi_i\\,ds` at one time, with
+    :math:`\\beta = -\\partial q/\\partial T` at the facet quadrature points; ``version`` counts the changes
+    of :math:`\\beta` (None matrix: no temperature-dependent flux)."""
+
+    version: int
+    beta: tuple[FloatArray, ...]
+    matrix: sp.csr_matrix | None
+
+
 @dataclass
 class _Stepper:
     """The linear theta step for one step size ``h``, condensed and factorised."""
 
     h: float
-    explicit: sp.csr_matrix  # (M/h - (1-theta) K)[free, :]
-    coupling: sp.csr_matrix  # (M/h + theta K)[free, dirichlet]
+    explicit: sp.csr_matrix  # (M/h - (1-theta) (K + R_old))[free, :]
+    coupling: sp.csr_matrix  # (M/h + theta (K + R_new))[free, dirichlet]
     solve: Callable[[FloatArray], FloatArray]
     nnz: int
+    versions: tuple[int | None, int]  # of R_old (None for theta = 1: not used) and R_new
 
 
 @register_solver
 class FemSkfem(LagrangeFem):
-    """scikit-fem Lagrange P1/P2 with the theta scheme; Newton or Picard for k(T).
+    """scikit-fem Lagrange P1/P2 with the theta scheme; Newton or Picard for k(T), k(x, T) and radiation.
+
+    Supports every flux condition (Neumann, convection, radiation and their sums), k(x, T),
+    :math:`\\rho c(x)` and regions on boxes in 1D-3D, on every cell type below.
 
     Parameters
     ----------
@@ -206,15 +370,23 @@ class FemSkfem(LagrangeFem):
         A step has converged when the max-norm of the update is below ``nonlinear_tol * max(1, |T|_max)``.
     max_iterations : int
         Iterations allowed per step before :class:`ConvergenceError`.
+    data : "quadrature" | "interpolation"
+        How the source and the boundary data enter (module docstring): the fields evaluated at
+        the quadrature points (default), or their Lagrange interpolants integrated by the same rule.
+    quadrature_degree : int >= 2 or None
+        Degree of the quadrature rule of every cell and facet integral; None:
+        :func:`~methods.fem_common.default_quadrature_degree` (2p on intervals and simplices,
+        2 d p on quadrilaterals and hexahedra).
 
     Counters (:data:`comparison.records.COUNTERS`): ``steps``, ``dofs``, ``nnz`` (of the condensed
     system matrix), ``factorizations``, ``nonlinear_iterations`` (Newton or Picard, summed over the
-    steps) and, for k(T), ``nonlinear_solver``; besides them ``cells``.
+    steps) and, for nonlinear problems, ``nonlinear_solver``; besides them ``cells``.
     """
 
     name = "fem-skfem"
-    description = "scikit-fem Lagrange P1/P2 FEM, theta scheme (Newton/Picard for k(T))"
+    description = "scikit-fem Lagrange P1/P2 FEM, theta scheme (Newton/Picard for k(T) and radiation)"
     requires = ("skfem",)
+    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions"})
     parameters = {
         "degree": 1,
         "cell": "auto",
@@ -224,102 +396,214 @@ class FemSkfem(LagrangeFem):
         "nonlinear_solver": "newton",
         "nonlinear_tol": 1e-10,
         "max_iterations": 50,
+        "data": "quadrature",
+        "quadrature_degree": None,
     }
     choices = {
         "degree": (1, 2),
         "cell": CELL_CHOICES,
         "nonlinear_solver": ("newton", "picard"),
+        "data": DATA_CHOICES,
     }
+
+    @classmethod
+    def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The checks of :meth:`LagrangeFem.resolve`, and ``quadrature_degree`` an integer >= 2 or None
+        (scikit-fem takes a rule of degree 2 for 0 and 1, so those would not mean what they say)."""
+        p = super().resolve(params)
+        q = p["quadrature_degree"]
+        if q is not None:
+            if not (float(q).is_integer() and q >= 2):
+                raise ParameterError(f"{cls.name}: quadrature_degree={q!r} must be an integer of at least 2 (or None)")
+            p["quadrature_degree"] = int(q)
+        return p
 
     # -- setup -------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
         p = self.begin_setup(problem, resolution, params)
         import skfem
-        from skfem.models.poisson import laplace, mass
 
         self.mesh = structured_mesh(problem.domain, int(resolution), self.cell)
-        self.basis = skfem.Basis(self.mesh, lagrange_element(self.cell, p["degree"]))
+        self.quadrature_degree = p["quadrature_degree"] or default_quadrature_degree(self.cell, p["degree"])
+        try:
+            self.basis = skfem.Basis(self.mesh, lagrange_element(self.cell, p["degree"]), intorder=self.quadrature_degree)
+        except NotImplementedError as exc:
+            raise ParameterError(f"{self.name}: quadrature_degree={self.quadrature_degree} on {self.cell}s: {exc}") from None
         self.doflocs = np.asarray(self.basis.doflocs, dtype=float)
 
         mask, _ = problem.dirichlet(self.doflocs, 0.0)
         self.dirichlet_dofs = np.flatnonzero(mask)
         self.free_dofs = np.flatnonzero(~mask)
 
-        self.ops = quadrature_operators(self.basis, gradients=not problem.is_linear)
-        self.M = (problem.material.heat_capacity * skfem.asm(mass, self.basis)).tocsr()
-        self.K = None
-        if problem.is_linear:
-            self.K = (problem.material.conductivity * skfem.asm(laplace, self.basis)).tocsr()
+        self.ops = quadrature_operators(self.basis, gradients=problem.has_nonlinear_conductivity)
+        self.M = self.mass_matrix()
+        self.K = None if problem.has_nonlinear_conductivity else self.conduction_matrix()
+        self.parts = [self.flux_part(side) for side in problem.flux_sides
+                      if not all(is_insulation(c) for c in problem.flux_conditions(side))]
+        # the load holds the source, the prescribed fluxes and, for a linear problem, q_0 of the affine ones
+        self.load_parts = [part for part in self.parts if problem.is_linear or not part.depends_on_T]
+        self.exchange_parts = [part for part in self.parts if part.depends_on_T]
+        self._steady_load = not callable(problem.source) and all(part.steady for part in self.load_parts)
+        self._steppers: dict[tuple[float, float, int | None, int], _Stepper] = {}
+        self._exchange: Exchange | None = None
+        self._nnz = self._factorizations = 0
 
-        self.flux_ops: dict[str, QuadratureOperators] = {}
-        for side in problem.neumann_sides:
-            cond = problem.condition(side)
-            if isinstance(cond, Neumann) and (callable(cond.flux) or float(cond.flux) != 0.0):
-                facets = self.mesh.facets_satisfying(
-                    lambda x, side=side: problem.domain.side_mask(side, x), boundaries_only=True
-                )
-                fb = skfem.FacetBasis(self.mesh, self.basis.elem, facets=facets)
-                self.flux_ops[side] = quadrature_operators(fb, gradients=False)
-        self._steady_load = not callable(problem.source) and not any(
-            callable(getattr(problem.condition(s), "flux", None)) for s in self.flux_ops
-        )
-        self._steppers: dict[tuple[float, float], _Stepper] = {}
+    def mass_matrix(self) -> sp.csr_matrix:
+        """:math:`M = m(\\phi_j, \\phi_i)` (:func:`mass_integrand`); a heat capacity that is one number
+        scales scikit-fem's ``mass``."""
+        from skfem.models.poisson import mass
+
+        problem = self.problem
+        if not problem.regions and not problem.material.varying_heat_capacity:
+            return (problem.material.heat_capacity * self._asm(mass)).tocsr()
+        return assemble(mass_integrand, self.basis, rho_c=problem.heat_capacity(self.ops.points))
+
+    def conduction_matrix(self) -> sp.csr_matrix:
+        """:math:`K = a(\\phi_j, \\phi_i)` (:func:`conduction_integrand`) for a conductivity independent of
+        T; one number scales scikit-fem's ``laplace``."""
+        from skfem.models.poisson import laplace
+
+        problem = self.problem
+        if not problem.regions and not callable(problem.material.conductivity):
+            return (problem.material.conductivity * self._asm(laplace)).tocsr()
+        x = self.ops.points
+        return assemble(conduction_integrand, self.basis, k=problem.conductivity(np.zeros(x.shape[1]), x))
+
+    def _asm(self, form: Any) -> sp.spmatrix:
+        import skfem
+
+        return skfem.asm(form, self.basis)
+
+    def flux_part(self, side: str) -> FluxPart:
+        """The :class:`FluxPart` of ``side``: a ``FacetBasis`` on its facets with the solver's quadrature
+        degree, and its conditions, with their data interpolated for ``data="interpolation"``."""
+        import skfem
+
+        domain = self.problem.domain
+        facets = self.mesh.facets_satisfying(lambda x: domain.side_mask(side, x), boundaries_only=True)
+        basis = skfem.FacetBasis(self.mesh, self.basis.elem, facets=facets, intorder=self.quadrature_degree)
+        ops = quadrature_operators(basis, gradients=False)
+        conditions = self.problem.flux_conditions(side)
+        if self.params["data"] == "interpolation":
+            dofs = np.flatnonzero(domain.side_mask(side, self.doflocs))
+
+            def interpolant(f: Any) -> Interpolant:
+                return Interpolant(f, dofs, self.doflocs[:, dofs], ops)
+
+            conditions = tuple(interpolated(c, interpolant) for c in conditions)
+        return FluxPart(side, basis, ops, conditions)
 
     # -- pieces of the step ---------------------------------------------------------------
+    def source(self, t: float) -> FloatArray:
+        """The source at the quadrature points: :math:`s(x_q, t)`, or its interpolant :math:`s_h(x_q)`."""
+        if self.params["data"] == "interpolation":
+            return self.ops.value @ self.problem.source_values(self.doflocs, t)
+        return self.problem.source_values(self.ops.points, t)
+
     def load(self, t: float) -> FloatArray:
-        """:math:`F(t) = \\int s(x, t)\\,v + \\sum_{\\Gamma_N} \\int q(x, t)\\,v\\,ds`."""
+        """:math:`F(t) = \\int s\\,v + \\sum_\\Gamma \\int q_0\\,v\\,ds`: the source, the prescribed fluxes and,
+        on a linear problem, the part :math:`q_0 = q(x, t, 0)` of each affine flux."""
         F = np.zeros(self.basis.N)
         if self.problem.has_source:
-            F += self.ops.load(self.problem.source_values(self.ops.points, t))
-        for side, ops in self.flux_ops.items():
-            F += ops.load(self.problem.condition(side)(ops.points, t))
+            F += self.ops.load(self.source(t))
+        for part in self.load_parts:
+            F += part.ops.load(part.flux(t))
         return F
 
-    def stepper(self, h: float, theta: float) -> _Stepper:
-        """The factorised linear step for step size ``h`` and ``theta`` (cached; one per pair)."""
-        key = (float(f"{h:.12g}"), float(theta))
+    def exchange(self, t: float) -> Exchange:
+        """The exchange matrix :math:`R(t)` of the affine fluxes of a linear problem (:func:`exchange_integrand`);
+        assembled again only when :math:`\\beta` at the facet quadrature points changes."""
+        beta = tuple(-part.flux_derivative(t) for part in self.exchange_parts)
+        current = self._exchange
+        if current is not None and all(np.array_equal(a, b) for a, b in zip(beta, current.beta)):
+            return current
+        matrix = None
+        for part, b in zip(self.exchange_parts, beta):
+            R = assemble(exchange_integrand, part.basis, beta=b)
+            matrix = R if matrix is None else matrix + R
+        self._exchange = Exchange(0 if current is None else current.version + 1, beta, matrix)
+        return self._exchange
+
+    def stepper(self, h: float, theta: float, old: Exchange, new: Exchange) -> _Stepper:
+        """The factorised linear step for step size ``h``, ``theta`` and the exchange matrices at the old
+        and the new time (cached; steppers of exchange matrices no longer current are dropped)."""
+        key = (float(f"{h:.12g}"), float(theta), old.version if theta < 1.0 else None, new.version)
         if key not in self._steppers:
+            self._steppers = {k: s for k, s in self._steppers.items() if k[3] >= old.version}
             I, D = self.free_dofs, self.dirichlet_dofs
-            A = (self.M / h + theta * self.K).tocsr()
-            E = (self.M / h - (1.0 - theta) * self.K).tocsr()
+            A = (self.M / h + theta * self.stiffness(new)).tocsr()
+            E = (self.M / h - (1.0 - theta) * self.stiffness(old)).tocsr()
             A_II = A[I][:, I].tocsc()
             solve = spla.factorized(A_II) if I.size else (lambda b: np.zeros(0))
-            self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz)
+            self._factorizations += 1
+            self._nnz = max(self._nnz, A_II.nnz)
+            self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz, key[2:])
         return self._steppers[key]
 
-    def linear_step(self, T: FloatArray, h: float, theta: float, g: FloatArray, F_theta: FloatArray) -> FloatArray:
+    def stiffness(self, exchange: Exchange) -> sp.csr_matrix:
+        """:math:`K + R`: conduction plus exchange (just :math:`K` without a temperature-dependent flux)."""
+        assert self.K is not None
+        return self.K if exchange.matrix is None else (self.K + exchange.matrix)
+
+    def linear_step(
+        self, T: FloatArray, h: float, theta: float, g: FloatArray, F_theta: FloatArray, old: Exchange, new: Exchange
+    ) -> FloatArray:
         """One theta step of the linear system, Dirichlet values ``g`` at the new time."""
-        s = self.stepper(h, theta)
+        s = self.stepper(h, theta, old, new)
         out = np.empty_like(T)
         out[self.dirichlet_dofs] = g
         out[self.free_dofs] = s.solve(s.explicit @ T + F_theta[self.free_dofs] - s.coupling @ g)
         return out
 
-    def nonlinear_step(
-        self, T_old: FloatArray, h: float, theta: float, t: float, g: FloatArray, F_theta: FloatArray
-    ) -> tuple[FloatArray, int]:
-        """One theta step with k(T): Newton (Jacobian M/h + theta (K(T) + C(T))) or Picard
-        (M/h + theta K(T)) iterations on the residual
+    def conduction(self, T: FloatArray) -> tuple[sp.csr_matrix, FloatArray | None]:
+        """:math:`K(T)` and :math:`k'(T_h)` at the quadrature points (None for a k independent of T)."""
+        if self.K is not None:
+            return self.K, None
+        problem, ops = self.problem, self.ops
+        Tq = ops.value @ T
+        return ops.conduction(problem.conductivity(Tq, ops.points)), problem.d_conductivity(Tq, ops.points)
 
-        .. math:: R(T) = M (T - T^n)/h + \\theta K(T) T + (1-\\theta) K(T^n) T^n - F_\\theta .
+    def boundary_flux(self, t: float, T: FloatArray) -> FloatArray:
+        """:math:`B(t, T) = \\sum_\\Gamma \\int q(x, t, T_h)\\,\\phi_i\\,ds` over the temperature-dependent fluxes."""
+        return sum((part.ops.load(part.flux(t, T)) for part in self.exchange_parts), np.zeros(self.basis.N))
+
+    def boundary_flux_derivative(self, t: float, T: FloatArray) -> sp.csr_matrix:
+        """:math:`\\partial B/\\partial T = \\sum_\\Gamma \\int \\partial_T q(x, t, T_h)\\,\\phi_j\\phi_i\\,ds`."""
+        return sum((part.ops.weighted_mass(part.flux_derivative(t, T)) for part in self.exchange_parts),
+                   sp.csr_matrix((self.basis.N,) * 2)).tocsr()
+
+    def nonlinear_step(
+        self, T_old: FloatArray, h: float, theta: float, t_old: float, t: float, g: FloatArray, F_theta: FloatArray
+    ) -> tuple[FloatArray, int]:
+        """One theta step of a nonlinear problem: Newton (Jacobian M/h + theta (K(T) + C(T) - dB/dT)) or
+        Picard (C left out) iterations on the residual
+
+        .. math:: R(T) = M (T - T^n)/h + \\theta\\,[K(T) T - B(t^{n+1}, T)]
+                  + (1-\\theta)\\,[K(T^n) T^n - B(t^n, T^n)] - F_\\theta .
 
         Returns the new state and the number of iterations.
         """
-        material, ops = self.problem.material, self.ops
         I, D = self.free_dofs, self.dirichlet_dofs
         tol, newton = self.params["nonlinear_tol"], self.params["nonlinear_solver"] == "newton"
-        N_old = ops.conduction(material.k(ops.value @ T_old)) @ T_old if theta < 1.0 else 0.0
+        exchange = bool(self.exchange_parts)
+        N_old: FloatArray | float = 0.0
+        if theta < 1.0:
+            N_old = self.conduction(T_old)[0] @ T_old
+            if exchange:
+                N_old = N_old - self.boundary_flux(t_old, T_old)
         T = T_old.copy()
         T[D] = g
         if I.size == 0:
             return T, 0
         for it in range(1, self.params["max_iterations"] + 1):
-            Tq = ops.value @ T
-            K = ops.conduction(material.k(Tq))
+            K, dk = self.conduction(T)
             R = self.M @ (T - T_old) / h + theta * (K @ T) + (1.0 - theta) * N_old - F_theta
             J = self.M / h + theta * K
-            if newton:
-                J = J + theta * ops.conduction_derivative(material.dk(Tq), T)
+            if newton and dk is not None:
+                J = J + theta * self.ops.conduction_derivative(dk, T)
+            if exchange:
+                R = R - theta * self.boundary_flux(t, T)
+                J = J - theta * self.boundary_flux_derivative(t, T)
             J = J.tocsr()
             delta = spla.spsolve(J[I][:, I].tocsc(), -R[I])
             T[I] += delta
@@ -343,28 +627,31 @@ class FemSkfem(LagrangeFem):
         values = np.empty((len(problem.output_times), self.basis.N))
         F_old = self.load(0.0)
         steps = iterations = 0
-        self._nnz = 0
+        self._nnz = self._factorizations = 0
+        self._steppers, self._exchange = {}, None
+        t_old = 0.0
+        X_old = self.exchange(0.0) if problem.is_linear else None
         for t, h, theta, out in rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"]):
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
             _, g = problem.dirichlet(self.doflocs[:, self.dirichlet_dofs], t)
-            if problem.is_linear:
-                T = self.linear_step(T, h, theta, g, F_theta)
+            if X_old is not None:
+                X_new = self.exchange(t) if self.exchange_parts else X_old
+                T = self.linear_step(T, h, theta, g, F_theta, X_old, X_new)
+                X_old = X_new
             else:
-                T, its = self.nonlinear_step(T, h, theta, t, g, F_theta)
+                T, its = self.nonlinear_step(T, h, theta, t_old, t, g, F_theta)
                 iterations += its
             steps += 1
-            F_old = F_new
+            F_old, t_old = F_new, t
             if out is not None:
                 values[out] = T
-        if problem.is_linear:
-            self._nnz = max(s.nnz for s in self._steppers.values())
         counters: dict[str, Any] = {
             "steps": steps,
             "dofs": int(self.basis.N),
             "nnz": int(self._nnz),
             "nonlinear_iterations": iterations,
-            "factorizations": len(self._steppers) if problem.is_linear else iterations,
+            "factorizations": self._factorizations if problem.is_linear else iterations,
             "cells": int(self.mesh.nelements),
         }
         if not problem.is_linear:
