@@ -76,16 +76,17 @@ class CellMaterial:
     ``c`` holds ``problem.heat_capacity`` at the points; ``k`` (and ``dk``, :math:`\\partial k/\\partial T`)
     hold ``problem.conductivity(T, x)`` at the temperature of ``u``, and ``k_old`` at that of
     ``u_old``, each sampled by :meth:`sample` (the temperature at the points by ``fem.Expression``).
-    For a conductivity that does not depend on T (``temperature_dependent``), ``k`` is sampled
-    once and ``k_old`` is ``k``.
+    For a conductivity that does not depend on T, ``k`` is sampled once and ``k_old`` is ``k``;
+    with ``conductivity=False`` (k written in UFL) only ``c`` is held.
     """
 
-    def __init__(self, problem: Problem, samples: Samples, u: Any, u_old: Any) -> None:
+    def __init__(self, problem: Problem, samples: Samples, u: Any, u_old: Any, conductivity: bool = True) -> None:
         from dolfinx import fem
 
         self.problem, self.samples = problem, samples
         x = samples.x
-        self.temperature_dependent = problem.has_nonlinear_conductivity
+        #: Whether ``k`` is sampled from the temperature (at every Newton iterate).
+        self.temperature_dependent = conductivity and problem.has_nonlinear_conductivity
         self.c = fem.Function(samples.space, name="rho_c")
         self.c.x.array[samples.dofs] = problem.heat_capacity(x)
         self.k = fem.Function(samples.space, name="k")
@@ -94,7 +95,7 @@ class CellMaterial:
         points = interpolation_points(samples)
         self._T = fem.Function(samples.space)
         self._at_points = {"new": fem.Expression(u, points), "old": fem.Expression(u_old, points)}
-        if not self.temperature_dependent:
+        if conductivity and not self.temperature_dependent:
             self.k.x.array[samples.dofs] = problem.conductivity(np.zeros(x.shape[1]), x)
 
     def sample(self, level: str = "new", derivative: bool = True) -> None:

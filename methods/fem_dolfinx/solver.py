@@ -23,7 +23,8 @@ sides' facets, :mod:`.quadrature`); ``data="interpolation"`` interpolates them i
 scikit-fem's of degree ``quadrature_degree`` (default: scikit-fem's, twice the element's total
 degree), so that ``fem-dolfinx`` and ``fem-skfem`` integrate the same sums. Space-dependent
 materials are always taken at the quadrature points; forms of polynomials (the mass and
-conduction matrices of constants, a k(T) written in UFL) are integrated exactly by FFCx.
+conduction matrices of constants, a k(T) written in UFL) are integrated exactly by FFCx unless
+a ``quadrature_degree`` is given, which then holds for every integral.
 
 The theta scheme (``theta = 1`` backward Euler, ``0.5`` Crank-Nicolson) with
 :math:`M = \\int \\rho c\\,\\phi_j\\phi_i`, :math:`K = \\int k\\nabla\\phi_j\\cdot\\nabla\\phi_i`, the Robin matrix
@@ -173,9 +174,11 @@ class FemDolfinx(LagrangeFem):
         emissivity and ambient of radiation): evaluated at the quadrature points, or
         interpolated into the FE space. Numbers are constants either way.
     quadrature_degree : int or None
-        Degree of the quadrature rule (scikit-fem's) of the data, of space-dependent materials
-        and of the boundary fluxes; None: scikit-fem's default, twice the element's total
-        degree (2p; 2p dim on quadrilaterals and hexahedra).
+        Degree of the quadrature rule (scikit-fem's). None: scikit-fem's default, twice the
+        element's total degree (2p; 2p dim on quadrilaterals and hexahedra), for the data, the
+        materials that vary in space and the boundary fluxes, while the forms of polynomials
+        (mass and conduction with constants, a k(T) written in UFL) are integrated exactly.
+        An integer: every integral, over cells and facets, by the rule of that degree.
     linear_solver : "lu" | "cg"
         ``"lu"``: PETSc ``preonly`` + LU, factorised once per step size. ``"cg"``: CG
         preconditioned by algebraic multigrid, hypre BoomerAMG when this PETSc has hypre, else
@@ -302,7 +305,8 @@ class FemDolfinx(LagrangeFem):
         tagged = mesh.meshtags(msh, fdim, facets[order], tags[order])
         self.ds = ufl.Measure("ds", domain=msh, subdomain_data=tagged,
                               metadata={"quadrature_degree": self.quadrature_degree})
-        self.dx = ufl.Measure("dx", domain=msh)
+        explicit = self.params["quadrature_degree"] is not None
+        self.dx = ufl.Measure("dx", domain=msh, metadata={"quadrature_degree": self.quadrature_degree} if explicit else None)
         self.entity_maps: list[Any] = []  # of the facet submeshes that carry boundary data
 
     def _side_dofs(self, side: str) -> npt.NDArray[np.int32]:
@@ -369,10 +373,14 @@ class FemDolfinx(LagrangeFem):
 
         problem, m = self.problem, self.problem.material
         self.k_in_ufl = conductivity_in_ufl(problem)
-        c_number = not problem.regions and not m.varying_heat_capacity
+        # a quadrature_degree given: rho c at the quadrature points even where it is a number, so that
+        # every cell integral (they share the measure, so UFL sums them into one) takes the rule's points
+        explicit = self.params["quadrature_degree"] is not None
+        c_number = not problem.regions and not m.varying_heat_capacity and not explicit
         self.material = None
         if not (self.k_in_ufl and c_number):
-            self.material = CellMaterial(problem, self._cell_samples(), self.u, self.u_old)
+            self.material = CellMaterial(problem, self._cell_samples(), self.u, self.u_old,
+                                         conductivity=not self.k_in_ufl)
         self.c = fem.Constant(self.msh, PETSc.ScalarType(m.heat_capacity)) if c_number else self.material.c
 
     def conductivity(self, w: Any, level: str = "new") -> Any:
