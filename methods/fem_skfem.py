@@ -342,7 +342,6 @@ class _Stepper:
     coupling: sp.csr_matrix  # (M/h + theta (K + R_new))[free, dirichlet]
     solve: Callable[[FloatArray], FloatArray]
     nnz: int
-    versions: tuple[int | None, int]  # of R_old (None for theta = 1: not used) and R_new
 
 
 @register_solver
@@ -414,7 +413,7 @@ class FemSkfem(LagrangeFem):
         q = p["quadrature_degree"]
         if q is not None:
             if not (float(q).is_integer() and q >= 2):
-                raise ParameterError(f"{cls.name}: quadrature_degree={q!r} must be an integer of at least 2 (or None)")
+                raise ParameterError(f"{cls.name}: quadrature_degree={q:g} must be an integer of at least 2 (or None)")
             p["quadrature_degree"] = int(q)
         return p
 
@@ -537,7 +536,7 @@ class FemSkfem(LagrangeFem):
             solve = spla.factorized(A_II) if I.size else (lambda b: np.zeros(0))
             self._factorizations += 1
             self._nnz = max(self._nnz, A_II.nnz)
-            self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz, key[2:])
+            self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz)
         return self._steppers[key]
 
     def stiffness(self, exchange: Exchange) -> sp.csr_matrix:
