@@ -150,6 +150,11 @@ class Solver(ABC):
         return f"<{type(self).__name__} {self.name!r}>"
 
 
+#: Parameters whose default ``"auto"`` stands for a number the method chooses (other ``"auto"``
+#: defaults, such as a cell type, are choices among strings).
+AUTO_NUMBERS = frozenset({"dt"})
+
+
 def coerce(solver: str, key: str, value: Any, default: Any) -> Any:
     """Coerce ``value`` to the kind of ``default``; strings come from the command line."""
     where = f"{solver}: {key}={value!r}"
@@ -169,7 +174,7 @@ def coerce(solver: str, key: str, value: Any, default: Any) -> Any:
         if not f.is_integer():
             raise ParameterError(f"{where} is not an integer")
         return int(f)
-    if default == "auto":  # a number, or "auto": the method chooses (comparison.timestep)
+    if default == "auto" and key in AUTO_NUMBERS:  # a number, or "auto": the method chooses (comparison.timestep)
         if value is None or (isinstance(value, str) and value.strip().lower() in {"auto", "none"}):
             return "auto"
         return coerce(solver, key, value, 0.0)
