@@ -108,7 +108,8 @@ def _executor_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, metavar="K", help="worker processes for process/dask executors")
     p.add_argument("--timeout", metavar="SECONDS", help="time limit per run (replaces a study group's own)")
     p.add_argument("--force", action="store_true",
-                   help=f"run even a run of more than {STEP_LIMIT:.0e} time steps (refused otherwise)")
+                   help=f"start even a run of more than {STEP_LIMIT:.0e} time steps (refused otherwise) or one "
+                        "that will not fit in the memory available (skipped otherwise)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -339,7 +340,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     with _interruptible(out / "results.sqlite"):
         study = run_study([problem], solvers, resolutions, params, executor=args.executor,
                           store=out / "results.sqlite" if root else None, scheduler=args.scheduler,
-                          workers=args.workers, timeout=timeout, progress=not args.no_progress)
+                          workers=args.workers, timeout=timeout, progress=not args.no_progress, force=args.force)
     if not root:
         return 0
     report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
@@ -358,7 +359,8 @@ def cmd_run_all(args: argparse.Namespace) -> int:
     _make_dir(out)
     with Store(out / "results.sqlite") as store, _interruptible(store.path):
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
-                               progress=not args.no_progress, workers=args.workers, timeout=timeout)
+                               progress=not args.no_progress, workers=args.workers, timeout=timeout,
+                               force=args.force)
         title = spec.title + (" (quick)" if args.quick else "")
         report = _write(out, study, title, spec.published, spec.problems, spec.intro, spec)
     _print_summary(study, report)

@@ -276,6 +276,65 @@ def _measure(problem: Problem, solution: Solution, truth: Field | None,
     return rows, fields, errs
 
 
+# -- memory ----------------------------------------------------------------------------------
+def memory_floor(job: Job) -> int | None:
+    """Bytes a job needs at the least, whatever the method (None where the domain has no grid).
+
+    Every method holds its points, the values at every output time and an operator with at
+    least the ``2 dim + 1`` entries per row of the Laplacian's smallest stencil (CSR: an
+    8-byte value and a 4-byte column index each); the estimate leaves out everything else, so
+    a run it refuses cannot fit.
+    """
+    shape = getattr(job.problem.domain, "grid_shape", None)
+    if shape is None:
+        return None
+    n = float(np.prod([float(k) for k in shape(job.resolution)]))
+    dim, nt = job.problem.dim, len(job.problem.output_times)
+    return int(n * (8 * (dim + nt + 2) + 12 * (2 * dim + 1)))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to this process: the system's available memory, or the
+    cgroup's limit less its use where that is smaller (None where neither can be read)."""
+    found = []
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    found.append(int(line.split()[1]) * 1024)
+    with contextlib.suppress(OSError, ValueError):
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit != "max":
+            found.append(int(limit) - int(Path("/sys/fs/cgroup/memory.current").read_text().strip()))
+    if not found:
+        with contextlib.suppress(AttributeError, ValueError, OSError):
+            import os
+
+            found.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    return min(found) if found else None
+
+
+def _too_big(i: int, job: Job, key: str, results: list[RunResult | None]) -> bool:
+    """Mark job ``i`` skipped (not stored) if it cannot fit in the memory available."""
+    need = memory_floor(job)
+    if need is None:
+        return False
+    have = available_memory()
+    if have is None or need <= have:
+        return False
+    row = empty_row()
+    row.update(run_id=key, problem=job.problem.name, solver=job.solver, resolution=int(job.resolution),
+               params=job.params_json, status="skipped",
+               message=f"needs at least {_gib(need)} of memory, {_gib(have)} available: not started "
+                       "(force=True, or --force, starts it anyway)")
+    results[i] = RunResult(row, [])
+    return True
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
 # -- the study -------------------------------------------------------------------------------
 @dataclass
 class Study:
@@ -304,6 +363,7 @@ def run_study(
     progress: bool = False,
     missing: str = "raise",
     line_samples: int = LINE_SAMPLES,
+    force: bool = False,
 ) -> Study:
     """Run every problem with every solver at every resolution and parameter set.
 
@@ -329,6 +389,10 @@ def run_study(
         Seconds per run (positive); a run over it is recorded as ``timeout``.
     missing
         ``"raise"`` for an unknown solver name, or ``"record"`` it as ``unavailable``.
+    force
+        Start even a run that will not fit in the memory available here (by
+        :func:`memory_floor`); without it such a run is ``skipped``, saying both numbers,
+        and not stored (it may fit another time).
     """
     if isinstance(problems, (str, Problem)):
         problems = [problems]
@@ -357,6 +421,8 @@ def run_study(
             results[i] = cached
         else:
             todo.append(i)
+    if not force and scheduler is None:  # a remote scheduler's workers have memory of their own
+        todo = [i for i in todo if not _too_big(i, jobs[i], keys[i], results)]
 
     if db is not None and db.unreadable:
         print(f"heatbench: note: {len(db.unreadable)} stored run(s) in {db.path} could not be read and are "

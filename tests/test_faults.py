@@ -347,3 +347,31 @@ def test_a_time_limit_turned_into_another_error_is_still_a_timeout():
     rows = study.runs.set_index("solver")
     assert list(rows["status"]) == ["timeout", "timeout", "ok"]
     assert set(rows["message"].iloc[:2]) == {"run exceeded its time limit of 0.3 s"}
+
+
+# -- a run that cannot fit in memory is not started (unless forced), and not stored ---------------------------
+def test_a_run_that_will_not_fit_in_memory_is_skipped_unless_forced(tmp_path, monkeypatch):
+    from comparison import harness
+
+    monkeypatch.setattr(harness, "available_memory", lambda: 16 * 2**30)  # whatever this machine has
+    study = run_study(["plate"], ["fo-ssph"], [20000])  # 4e8 particles: more than 50 GiB at the least
+    row = study.runs.iloc[0]
+    assert row["status"] == "skipped"
+    assert row["message"] == ("needs at least 52.2 GiB of memory, 16 GiB available: not started "
+                              "(force=True, or --force, starts it anyway)")
+    # eleven points need 836 bytes at the least; with less, the toy run is skipped and not stored
+    monkeypatch.setattr(harness, "available_memory", lambda: 500)
+    db = tmp_path / "results.sqlite"
+    skipped = run_study([toy_decay()], [ToyFD], [11], store=db)
+    assert skipped.runs["status"].tolist() == ["skipped"]
+    with Store(db) as s:
+        assert len(s) == 0  # it may fit another time
+    forced = run_study([toy_decay()], [ToyFD], [11], store=db, force=True)
+    assert forced.runs["status"].tolist() == ["ok"]
+    assert harness.memory_floor(forced_job()) == 836
+
+
+def forced_job():
+    from comparison.jobs import make_jobs
+
+    return make_jobs([toy_decay()], [ToyFD], [11])[0]
