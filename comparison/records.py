@@ -37,6 +37,7 @@ LINE_SAMPLES = 101
 #: A solver may add its own, but never under another spelling of one of these.
 COUNTERS: dict[str, str] = {
     "steps": "time steps taken",
+    "dt": "the time step used (the one chosen for dt = 'auto'; the largest where steps vary)",
     "dofs": "unknowns (degrees of freedom or particles)",
     "nnz": "non-zeros of the operator or system matrix",
     "factorizations": "LU or Cholesky factorisations",

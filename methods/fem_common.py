@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 
 from comparison.problem import Problem
 from comparison.solver import ParameterError, Solver
+from comparison.timestep import implicit_step
 
 #: Cells that fit each dimension; the first is the default for ``cell="auto"``.
 CELLS: dict[int, tuple[str, ...]] = {
@@ -54,6 +55,8 @@ class LagrangeFem(Solver):
                 f"{cls.name}: theta={p['theta']!r} must lie in [0, 1] (1 backward Euler, 0.5 Crank-Nicolson)"
             )
         for key in cls.positive:
+            if key == "dt" and p[key] == "auto":
+                continue
             if not p[key] > 0:
                 raise ParameterError(f"{cls.name}: {key}={p[key]!r} must be positive")
         if p["max_iterations"] < 1:
@@ -85,4 +88,6 @@ class LagrangeFem(Solver):
             raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
         self.problem = problem
         self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
+        #: the step: as given, or for dt = "auto" the rule of comparison.timestep (fits any units)
+        self.dt = implicit_step(problem, problem.domain.spacing(resolution)) if p["dt"] == "auto" else float(p["dt"])
         return p

@@ -359,8 +359,10 @@ class FemSkfem(LagrangeFem):
         Cell type; ``"auto"`` (or None) is interval / quadrilateral / hexahedron in 1D / 2D / 3D.
     theta : float in [0, 1]
         1 backward Euler, 0.5 Crank-Nicolson.
-    dt : float
-        Time step; the last step before each output time is shortened to land on it.
+    dt : float | "auto"
+        Time step; the last step before each output time is shortened to land on it. ``"auto"``
+        (the default): :func:`comparison.timestep.implicit_step`, from the problem's diffusion
+        time per cell and its output times (counter ``dt``).
     startup_steps : int
         Rannacher start-up: the first ``startup_steps`` steps are each taken as two backward
         Euler half steps (0: none). Keeps Crank-Nicolson second order after rough data.
@@ -390,7 +392,7 @@ class FemSkfem(LagrangeFem):
         "degree": 1,
         "cell": "auto",
         "theta": 1.0,
-        "dt": 1e-4,
+        "dt": "auto",
         "startup_steps": 0,
         "nonlinear_solver": "newton",
         "nonlinear_tol": 1e-10,
@@ -630,7 +632,7 @@ class FemSkfem(LagrangeFem):
         self._steppers, self._exchange = {}, None
         t_old = 0.0
         X_old = self.exchange(0.0) if problem.is_linear else None
-        for t, h, theta, out in rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"]):
+        for t, h, theta, out in rannacher_steps(time_steps(problem.output_times, self.dt), p["startup_steps"], p["theta"]):
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
             _, g = problem.dirichlet(self.doflocs[:, self.dirichlet_dofs], t)
@@ -647,6 +649,7 @@ class FemSkfem(LagrangeFem):
                 values[out] = T
         counters: dict[str, Any] = {
             "steps": steps,
+            "dt": self.dt,
             "dofs": int(self.basis.N),
             "nnz": int(self._nnz),
             "nonlinear_iterations": iterations,

@@ -33,6 +33,7 @@ from comparison.problem import SIDE_NAMES, Dirichlet, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
+from comparison.timestep import implicit_step
 
 from ..schedule import time_steps
 from .assembly import CellPattern, SparseSum, assemble_cells, cell_blocks, sum_sparse
@@ -120,7 +121,7 @@ class EFGSolver(Solver):
         "bc": "lagrange",
         "multipliers": "boundary",
         "penalty": 1e6,
-        "dt": 1e-4,
+        "dt": "auto",
         "theta": 1.0,
         "nonlinear_solver": "newton",
         "nonlinear_tol": 1e-10,
@@ -154,6 +155,8 @@ class EFGSolver(Solver):
         p = self.bind(params)
         self._check(p, problem, resolution)
         self.problem = problem
+        #: the step: as given, or for dt = "auto" the rule of comparison.timestep (fits any units)
+        self.dt = implicit_step(problem, problem.domain.spacing(resolution)) if p["dt"] == "auto" else float(p["dt"])
         dom = problem.domain
         self.dim = problem.dim
         shape = dom.grid_shape(resolution)
@@ -254,6 +257,8 @@ class EFGSolver(Solver):
         if int(resolution) < 2:
             raise ParameterError(f"efg: resolution={resolution!r} needs at least 2 nodes per edge")
         for key in ("dt", "penalty", "nonlinear_tol"):
+            if key == "dt" and p[key] == "auto":
+                continue
             if not p[key] > 0:
                 raise ParameterError(f"efg: {key}={p[key]!r} must be positive")
         if p["d_max"] is not None and not p["d_max"] > 1.0:
@@ -535,7 +540,7 @@ class EFGSolver(Solver):
         steps, iterations = 0, 0
         out = []
         F_old = self._load(0.0)
-        for t_new, dt, at_output in time_steps(problem.output_times, p["dt"]):
+        for t_new, dt, at_output in time_steps(problem.output_times, self.dt):
             F_new = self._load(t_new)
             g = self._g(t_new)
             if problem.is_linear:
@@ -551,7 +556,7 @@ class EFGSolver(Solver):
         values = (self.Phi_nodes @ coeffs.T).T
         # a nonlinear step factorises its Jacobian at every iteration (as the FEM solvers count)
         factorizations = len(self._factors) if problem.is_linear else iterations
-        counters: dict[str, Any] = dict(self.counters, steps=steps, factorizations=factorizations)
+        counters: dict[str, Any] = dict(self.counters, steps=steps, dt=self.dt, factorizations=factorizations)
         if not problem.is_linear:
             counters.update(nonlinear_iterations=iterations, nonlinear_solver=p["nonlinear_solver"])
         return Solution(
