@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from comparison.cli import main
 
@@ -282,3 +287,94 @@ def test_a_bare_parameter_in_a_study_group_goes_to_the_solvers_that_have_it(tmp_
     runs = pd.read_csv(out / "runs.csv")
     assert list(runs["status"]) == ["error", "error"]
     assert all("no solver of this study has a parameter 'dtt'" in m for m in runs["message"])
+
+
+# -- property: whatever the command line or the study file, exit 0 or 2, never a traceback ----------------------
+def _stub_studies(monkeypatch, calls: list) -> None:
+    """The studies replaced by a record of the call: what is checked is everything before running."""
+    from comparison import cli, harness, studyfile
+    from comparison.harness import Study
+    from comparison.records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS
+
+    def empty(*args, **kwargs):
+        calls.append(kwargs)
+        return Study(pd.DataFrame(columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS),
+                     pd.DataFrame(columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS), None)
+
+    monkeypatch.setattr(harness, "run_study", empty)
+    monkeypatch.setattr(studyfile, "run_study_file", empty)
+    monkeypatch.setattr(cli, "_write", lambda out, *a, **k: out / "report.md")
+
+
+def _exit_code(args: list[str]) -> int:
+    try:
+        return main(args)
+    except SystemExit as exc:  # argparse's usage errors
+        return int(exc.code or 0)
+
+
+VALUE = st.one_of(st.sampled_from(["", "0", "-1", "nan", "inf", "-inf", "1e300", "1e-3", "0.05", "abc", "0,0",
+                                   "3", "5,7", "1,", ",", "=", "1e6", "true", "auto", "None", "2,1", "11.7"]),
+                  st.text(alphabet="0123456789.,-=e naif", max_size=6))
+KEY = st.sampled_from(["dt", "theta", "seed", "gamma", "h_factor", "degree", "fem-skfem.dt", "fo-ssph.gamma",
+                       "nope", "fem-skfm.dt", ""])
+OPTION = st.one_of(
+    st.tuples(st.sampled_from(["--times", "--timeout", "--workers", "-n", "--scheduler"]), VALUE),
+    st.tuples(st.just("--set"), st.builds(lambda k, v: f"{k}={v}", KEY, VALUE)),
+    st.tuples(st.just("--solver"), st.sampled_from(["fem-skfem", "fo-ssph", "fo-ssph,cspm", "nope", ""])),
+    st.tuples(st.just("--executor"), st.sampled_from(["serial", "process", "dask", "threads"])),
+    st.tuples(st.just("--out"), st.sampled_from(["", "{tmp}/out", "{tmp}/afile", "{tmp}/afile/x", "/proc/hb"])),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(problem=st.sampled_from(["slab-1d", "plate", "slab1d", ""]), options=st.lists(OPTION, max_size=5))
+def test_any_command_line_exits_0_or_2_without_a_traceback(problem, options, monkeypatch, capsys):
+    tmp = Path(tempfile.mkdtemp())
+    (tmp / "afile").write_text("x")
+    _stub_studies(monkeypatch, [])
+    args = ["run", problem, "--no-progress"]
+    if not any(o == "--solver" for o, _ in options):
+        args += ["--solver", "fem-skfem"]
+    if not any(o == "--out" for o, _ in options):
+        args += ["--out", str(tmp / "out")]
+    for opt, value in options:
+        args.append(f"{opt}={value.format(tmp=tmp)}")
+    code = _exit_code(args)
+    err = capsys.readouterr().err
+    assert code in (0, 2), (args, err)
+    assert "Traceback" not in err, (args, err)
+    if code == 2:
+        assert err.strip().splitlines()[-1].startswith("heatbench"), (args, err)
+    shutil.rmtree(tmp)
+
+
+STUDY_VALUE = st.sampled_from(['"slab-1d"', '["fem-skfem"]', '"fem-skfem"', "[5]", "[11.7]", "[]", "[2]", "5", "true",
+                               "false", '"abc"', "[0.1, 0.05]", "[0.05]", "0", "-1", "1.5", '{ dt = 1e-3 }',
+                               '{ fem-skfem = { dt = 1e-3 } }', '{ resolutions = [7] }', '"../x.csv"', '"x.csv"',
+                               "nan", '{ fo-sph = { dt = 1 } }', '{ dtt = 1 }'])
+STUDY_KEY = st.sampled_from(["name", "problem", "solvers", "resolutions", "params", "times", "timeout", "quick",
+                             "time", "solver"])
+TOP_KEY = st.sampled_from(["title", "name", "out", "default", "published", "report", "intro", "solvers", "extra"])
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(top=st.dictionaries(TOP_KEY, STUDY_VALUE, max_size=3),
+       groups=st.lists(st.dictionaries(STUDY_KEY, STUDY_VALUE, max_size=6), max_size=2), quick=st.booleans())
+def test_any_study_file_exits_0_or_2_without_a_traceback(top, groups, quick, monkeypatch, capsys):
+    tmp = Path(tempfile.mkdtemp())
+    (tmp / "x.csv").write_text("table,case\n")
+    top.pop("out", None)  # the output folder stays in tmp
+    lines = [f"{k} = {v}" for k, v in top.items()]
+    for g in groups:
+        lines += ["[[group]]", *(f"{k} = {v}" for k, v in g.items())]
+    (tmp / "s.toml").write_text("\n".join(lines) + "\n")
+    calls: list = []
+    _stub_studies(monkeypatch, calls)
+    args = ["run-all", "--study", str(tmp / "s.toml"), "--out", str(tmp / "out"), "--no-progress"]
+    code = _exit_code(args + (["--quick"] if quick else []))
+    err = capsys.readouterr().err
+    assert code in (0, 2), err
+    assert "Traceback" not in err, err
+    assert (code == 0) == bool(calls)  # a refused study runs nothing
+    shutil.rmtree(tmp)
