@@ -375,3 +375,25 @@ def forced_job():
     from comparison.jobs import make_jobs
 
     return make_jobs([toy_decay()], [ToyFD], [11])[0]
+
+
+# -- out of memory in a memory-limited worker: an error row, the worker and the other runs go on ---------------
+class Greedy(ToyFD):
+    name = "greedy"
+
+    def solve(self):
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, hard))  # this worker: 2 GiB of address space
+        try:
+            np.ones(2**31)  # 16 GiB
+        finally:
+            resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+        return super().solve()
+
+
+def test_running_out_of_memory_spoils_only_its_own_run():
+    study = run_study([toy_decay()], [Greedy, ToyFD], [11, 21], executor="process", workers=1)
+    rows = {(r.solver, r.resolution): r for r in study.runs.itertuples()}
+    for n in (11, 21):
+        assert rows[("greedy", n)].status == "error" and "MemoryError" in rows[("greedy", n)].message
+        assert rows[("toy-fd", n)].status == "ok"  # in the same worker, after it
