@@ -33,12 +33,16 @@ def error_at(sol, problem: Problem, point: tuple[float, ...], t: float) -> float
     return float(abs(sol.evaluate(x, t)[0] - problem.exact(x, t)[0]))
 
 
+#: The paper's explicit step (spec 2.4 [A]); the solvers' default is "auto" (a stable step).
+PAPER_DT = 1e-5
+
+
 def test_registered_with_parameters() -> None:
     for name in PARTICLE_SOLVERS:
         cls = get_solver(name)
         assert cls.family == "particle"
         p = cls.resolve({})
-        assert p["kernel"] == "cubic" and p["dt"] == 1e-5 and p["time_integrator"] == "euler"
+        assert p["kernel"] == "cubic" and p["dt"] == "auto" and p["time_integrator"] == "euler"
     assert get_solver("fo-ssph").resolve({})["gradient"] == "kgc"
 
 
@@ -71,7 +75,7 @@ def test_slab_irregular_fo_ssph_in_the_range_of_table1_and_sph_worse() -> None:
         fo, sph = [], []
         for seed in range(6):
             for name, out in (("fo-ssph", fo), ("sph", sph)):
-                sol = run(name, slab, N, distribution="irregular", gamma=0.5, seed=seed).solution
+                sol = run(name, slab, N, distribution="irregular", gamma=0.5, seed=seed, dt=PAPER_DT).solution
                 i = int(np.argmin(np.abs(sol.points[0] - 0.5)))
                 assert sol.points[0, i] == 0.5  # the middle particle is kept fixed
                 out.append([abs(sol.at(t)[i] - slab.exact(np.array([[0.5]]), t)[0]) for t in (0.02, 0.1)])
@@ -87,7 +91,7 @@ def test_plate_centre_matches_table2() -> None:
     """81 x 81, h = 1.1 dx (problem default), explicit Euler, dt = 1e-5: 50 000 steps."""
     plate = get_problem("plate").with_(output_times=(0.05, 0.1, 0.5))
     assert plate.defaults["h_factor"] == 1.1
-    sol = run("fo-ssph", plate, 81).solution
+    sol = run("fo-ssph", plate, 81, dt=PAPER_DT).solution
     assert sol.counters["steps"] == 50_000
     for t, paper in TABLE2.items():
         centre = sol.evaluate(np.array([[0.5], [0.5]]), t)[0]
@@ -200,8 +204,8 @@ def test_plate_ssph_weights_variant_is_almost_identical() -> None:
     """Spec 2.2: the SSPH-weight reading of the gradient changes the centre by a few hundredths."""
     plate = get_problem("plate").with_(output_times=(0.05,))
     centre = np.array([[0.5], [0.5]])
-    kgc = run("fo-ssph", plate, 81).solution.evaluate(centre, 0.05)[0]
-    ssph = run("fo-ssph", plate, 81, gradient="ssph").solution.evaluate(centre, 0.05)[0]
+    kgc = run("fo-ssph", plate, 81, dt=PAPER_DT).solution.evaluate(centre, 0.05)[0]
+    ssph = run("fo-ssph", plate, 81, gradient="ssph", dt=PAPER_DT).solution.evaluate(centre, 0.05)[0]
     assert 1e-4 < abs(ssph - kgc) < 0.05  # different operators, the same answer to a few hundredths (measured 0.013)
     assert abs(ssph - TABLE2[0.05]) < 0.15
 

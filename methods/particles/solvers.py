@@ -40,6 +40,7 @@ from comparison.problem import Dirichlet, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
+from comparison.timestep import implicit_step
 
 from . import operators as ops
 from .integrators import BACKENDS, DEFAULT_BACKEND, INTEGRATORS, SemiDiscrete, check_backend, compiled_euler, integrate
@@ -56,7 +57,7 @@ COMMON_PARAMETERS: dict[str, Any] = {
     "gamma": 0.5,
     "seed": 0,
     "volume": "uniform",
-    "dt": 1e-5,
+    "dt": "auto",
     "time_integrator": "euler",
     "theta": 1.0,
     "allow_unstable": False,
@@ -102,16 +103,14 @@ class ParticleSolver(Solver):
     # -- interface ------------------------------------------------------------------------
     @classmethod
     def resolve(cls, params: Any = None) -> dict[str, Any]:
-        """As :meth:`Solver.resolve`, and ``dt`` also takes None / ``"auto"``: the default is
-        the paper's 1e-5 (spec 2.4 [A]), unset means a stable step from the spectral radius."""
+        """As :meth:`Solver.resolve`; ``dt`` is a number or ``"auto"`` (also None), the default:
+        explicit integrators take 0.8 of the stability limit measured from the operator's
+        spectrum, theta the rule of :func:`comparison.timestep.implicit_step`, the exponential
+        integrator one step per output interval. The paper's 1e-5 (spec 2.4 [A]) is set by its study."""
         params = dict(params or {})
-        dt = params.get("dt", 0.0)
-        auto = dt is None or (isinstance(dt, str) and dt.strip().lower() in {"none", "auto"})
-        if auto:
-            params.pop("dt")
+        if "dt" in params and params["dt"] is None:
+            params["dt"] = "auto"
         p = super().resolve(params)
-        if auto:
-            p["dt"] = None
         cls.check_values(p)
         return p
 
@@ -123,8 +122,8 @@ class ParticleSolver(Solver):
             raise ParameterError(f"{cls.name}: h_factor={p['h_factor']!r} must be positive")
         if not 0.0 <= p["gamma"] < 1.0:
             raise ParameterError(f"{cls.name}: gamma={p['gamma']!r} must be in [0, 1)")
-        if p["dt"] is not None and not p["dt"] > 0:
-            raise ParameterError(f"{cls.name}: dt={p['dt']!r} must be positive (or None for a stable step)")
+        if p["dt"] != "auto" and not p["dt"] > 0:
+            raise ParameterError(f"{cls.name}: dt={p['dt']!r} must be positive (or 'auto' for a stable step)")
         if p["seed"] < 0:
             raise ParameterError(f"{cls.name}: seed={p['seed']!r} must not be negative")
         if not 0.0 <= p["theta"] <= 1.0:
@@ -141,8 +140,17 @@ class ParticleSolver(Solver):
         p = self.given(params)
         return 2.0 if p["distribution"] == "regular" or p["gamma"] == 0 else 1.0
 
+    def _step(self) -> float | None:
+        """The given ``dt``; for ``"auto"``: None (the integrator's own rule) or, for theta, the
+        implicit rule of :mod:`comparison.timestep`."""
+        p = self.params
+        if p["dt"] != "auto":
+            return float(p["dt"])
+        return implicit_step(self.problem, self.spacing) if p["time_integrator"] == "theta" else None
+
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
         p = self.bind(params)  # checked by resolve
+        self.spacing = problem.domain.spacing(resolution)
         try:
             check_backend(p["backend"])
         except ParameterError as err:
@@ -184,7 +192,7 @@ class ParticleSolver(Solver):
         T0 = problem.initial_values(self.ps.x)
         u0 = T0[self.free]
         times = np.asarray(problem.output_times)
-        uvals, report = integrate(self.system, u0, times, p["time_integrator"], dt=p["dt"], theta=p["theta"],
+        uvals, report = integrate(self.system, u0, times, p["time_integrator"], dt=self._step(), theta=p["theta"],
                                   allow_unstable=p["allow_unstable"], backend=p["backend"])
         values = np.empty((times.size, self.ps.n))
         for k, t in enumerate(times):
