@@ -253,8 +253,8 @@ class Polygon(_MeshedDomain):
     ``Polygon([(0, 0), (1, 0), (1, 0.5), (0.5, 0.5), (0.5, 1), (0, 1)])``.
     """
 
-    vertices: tuple[tuple[float, float], ...]
-    holes: tuple[tuple[tuple[float, float], ...], ...] = ()
+    vertices: Sequence[Sequence[float]]
+    holes: Sequence[Sequence[Sequence[float]]] = ()
 
     def __post_init__(self) -> None:
         verts = tuple(_point(v, "Polygon vertex") for v in self.vertices)
@@ -570,17 +570,17 @@ def _positive(v: Any, what: str) -> float:
     return f
 
 
-def _signed_area(ring: Sequence[tuple[float, float]]) -> float:
+def _signed_area(ring: Sequence[Sequence[float]]) -> float:
     v = np.asarray(ring, float)
     return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
 
 
-def _extent(ring: Sequence[tuple[float, float]]) -> float:
+def _extent(ring: Sequence[Sequence[float]]) -> float:
     v = np.asarray(ring, float)
     return float(np.max(v.max(axis=0) - v.min(axis=0)))
 
 
-def _in_polygon(x: FloatArray, ring: Sequence[tuple[float, float]]) -> BoolArray:
+def _in_polygon(x: FloatArray, ring: Sequence[Sequence[float]]) -> BoolArray:
     """Even-odd rule (crossings of a ray to +x)."""
     v = np.asarray(ring, float)
     inside = np.zeros(x.shape[1], bool)

@@ -18,6 +18,20 @@ module to import: reading one runs no code of its own. Example::
     quick = { resolutions = [11, 21] }        # what --quick runs instead ("quick = false": skip)
     [group.params]
     fo-ssph = { distribution = "irregular", seed = [0, 1, 2] }
+
+A study may define manufactured problems as data (:func:`comparison.manufactured`), named
+by its groups like registered ones::
+
+    [[problem]]
+    name = "mms-robin"
+    T = "exp(-t) * sin(x) * cos(y) + 2"                 # the exact solution
+    domain = { box = [[0, 0], [1, 1]] }                 # or disk = {center, radius}, annulus = {center,
+                                                        # inner, outer}, polygon = {vertices, holes}
+    boundary = { left = "dirichlet", right = "neumann", bottom = { kind = "convection", h = 3.0 },
+                 top = { kind = "radiation", emissivity = 0.8, ambient = 1.0 } }
+    k = "1 + x/2"                                       # optional: a number or an expression in x, y, z, T
+    heat_capacity = 1                                   # optional: a number or an expression in x, y, z
+    output_times = [0.1, 0.2]
 """
 
 from __future__ import annotations
@@ -33,13 +47,16 @@ import pandas as pd
 
 from .harness import Study, run_study
 from .jobs import check_timeout, make_jobs
+from .manufactured import manufactured
+from .problem import Problem
 from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS, Job, RunResult, StudyInputError
 from .registry import UnknownNameError, get_problem, get_report, get_solver, list_studies
 from .solver import ParameterError
 from .store import Store
 
 #: The keys a study file may have at its top level and in a group.
-STUDY_KEYS = {"name", "title", "out", "default", "published", "report", "intro", "solvers", "group"}
+STUDY_KEYS = {"name", "title", "out", "default", "published", "report", "intro", "solvers", "group", "problem"}
+PROBLEM_KEYS = {"name", "T", "domain", "boundary", "k", "heat_capacity", "output_times", "probes"}
 GROUP_KEYS = {"name", "problem", "solvers", "resolutions", "params", "times", "timeout", "quick"}
 
 
@@ -72,6 +89,12 @@ class StudySpec:
     name: str = ""
     #: run-all's output folder when no ``--out`` is given.
     out: str | None = None
+    #: The problems the study defines as data, by name (they shadow registered ones).
+    defined: dict[str, Problem] = field(default_factory=dict)
+
+    def problem(self, name: str) -> Problem:
+        """A problem the study defines, else the registered one."""
+        return self.defined[name] if name in self.defined else get_problem(name)
 
     @property
     def problems(self) -> list[str]:
@@ -163,8 +186,67 @@ def load_study(path: str | Path | None = None, quick: bool = False) -> StudySpec
         else:
             groups.append(checked[0])
     published = _published(path, data.get("published"), where)
+    defined = _defined_problems(data.get("problem", []), where)
     return StudySpec(path, str(data.get("title", path.stem)), tuple(groups), published, str(data.get("intro", "")),
-                     report, str(data.get("name", path.stem)), data.get("out"))
+                     report, str(data.get("name", path.stem)), data.get("out"), defined)
+
+
+def _defined_problems(tables: Any, where: str) -> dict[str, Problem]:
+    """The study's ``[[problem]]`` tables as manufactured problems, each checked now."""
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise StudyInputError(f"{where}: problem must be an array of tables ([[problem]])")
+    out: dict[str, Problem] = {}
+    for i, t in enumerate(tables):
+        pwhere = f"problem {i + 1} of {where}"
+        bad = sorted(set(t) - PROBLEM_KEYS)
+        if bad:
+            raise StudyInputError(f"{pwhere}: unknown key {bad[0]!r} (keys: {', '.join(sorted(PROBLEM_KEYS))})")
+        for key in ("name", "T", "domain", "boundary"):
+            if key not in t:
+                raise StudyInputError(f"{pwhere}: {key} is missing")
+        _text(t, "name", pwhere)
+        try:
+            out[t["name"]] = manufactured(
+                t["T"], _domain(t["domain"], pwhere), _kinds(t["boundary"], pwhere), k=t.get("k", 1),
+                heat_capacity=t.get("heat_capacity", 1), name=t["name"],
+                output_times=tuple(t.get("output_times", (0.1,))),
+                probes={n: tuple(p) for n, p in dict(t.get("probes", {})).items()})
+        except (ValueError, TypeError) as exc:
+            raise StudyInputError(f"{pwhere} ({t['name']!r}): {exc}") from None
+    return out
+
+
+def _domain(spec: Any, where: str) -> Any:
+    """``{box = [lower, upper]}``, ``{disk = {...}}``, ``{annulus = {...}}`` or ``{polygon = {...}}``."""
+    from .geometry import Annulus, Disk, Polygon
+    from .problem import Box
+
+    kinds = {"box": lambda v: Box(tuple(v[0]), tuple(v[1])), "disk": lambda v: Disk(**v),
+             "annulus": lambda v: Annulus(**v),
+             "polygon": lambda v: Polygon([tuple(p) for p in v["vertices"]],
+                                          [[tuple(p) for p in h] for h in v.get("holes", [])])}
+    if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in kinds:
+        raise StudyInputError(f"{where}: domain = {spec!r} must be one of {{ {' | '.join(kinds)} = ... }}")
+    kind, value = next(iter(spec.items()))
+    try:
+        return kinds[kind](value)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise StudyInputError(f"{where}: domain {kind} = {value!r}: {exc}") from None
+
+
+def _kinds(spec: Any, where: str) -> dict[str, Any]:
+    """Boundary parts to ``"kind"`` or ``{ kind = ..., option = value }``."""
+    if not isinstance(spec, dict):
+        raise StudyInputError(f"{where}: boundary = {spec!r} must be a table (part = kind)")
+    out: dict[str, Any] = {}
+    for part, v in spec.items():
+        if isinstance(v, str):
+            out[part] = v
+        elif isinstance(v, dict) and isinstance(v.get("kind"), str):
+            out[part] = (v["kind"], {k: x for k, x in v.items() if k != "kind"})
+        else:
+            raise StudyInputError(f"{where}: boundary.{part} = {v!r} must be a kind or {{ kind = ..., h = ... }}")
+    return out
 
 
 def _text(table: dict[str, Any], key: str, where: str) -> None:
@@ -240,7 +322,7 @@ def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", sche
     timeout = check_timeout(timeout)
     runs, values = [], []
     for g in spec.groups:
-        problem = get_problem(g.problem)
+        problem = spec.problem(g.problem)
         if g.times:
             problem = problem.with_(output_times=tuple(g.times))
         if progress:
@@ -269,7 +351,7 @@ def study_jobs(spec: StudySpec) -> list[Job]:
     runs); a solver whose jobs cannot be made is left out: its rows will say why."""
     jobs: list[Job] = []
     for g in spec.groups:
-        problem = get_problem(g.problem)
+        problem = spec.problem(g.problem)
         if g.times:
             problem = problem.with_(output_times=tuple(g.times))
         for solver in g.solvers:

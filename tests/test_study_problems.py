@@ -1,0 +1,59 @@
+"""A user's study needs no Python: manufactured problems defined as data in the study file."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from comparison.cli import main
+from comparison.studyfile import load_study
+
+STUDY = """
+name = "mine"
+title = "my comparison"
+solvers = ["fem-skfem", "fo-ssph"]
+
+[[problem]]
+name = "mms-robin"
+T = "exp(-t) * sin(x + 0.3) * cos(y) + 2"
+domain = { box = [[0, 0], [1, 1]] }
+boundary = { left = "dirichlet", right = "neumann", bottom = { kind = "convection", h = 3.0 }, top = "dirichlet" }
+k = "1 + x/2"
+output_times = [0.05]
+
+[[group]]
+problem = "mms-robin"
+resolutions = [9, 17]
+[group.params]
+fem-skfem = { theta = 0.5, dt = 1e-3 }
+"""
+
+
+def test_a_study_defines_its_own_manufactured_problem_and_runs_it(tmp_path, capsys):
+    study = tmp_path / "mine.toml"
+    study.write_text(STUDY)
+    spec = load_study(study)
+    assert spec.defined["mms-robin"].features == {"convection", "k(x)"}
+    out = tmp_path / "out"
+    assert main(["run-all", "--study", str(study), "--out", str(out), "--no-progress"]) == 0
+    runs = pd.read_csv(out / "runs.csv").set_index(["solver", "resolution"])
+    assert runs.loc[("fo-ssph", 9), "message"] == "fo-ssph does not support convection, k(x)"
+    e9, e17 = runs.loc[("fem-skfem", 9), "l2_error"], runs.loc[("fem-skfem", 17), "l2_error"]
+    assert runs.loc[("fem-skfem", 17), "status"] == "ok" and e17 < 1e-3
+    assert e9 / e17 > 3.0  # P1 in L2: about 4 per halving of h (Crank-Nicolson's time error far below)
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ('name = "p"\nT = "x"\ndomain = { box = [[0], [1]] }', "boundary is missing"),
+    ('name = "p"\nT = "x"\ndomain = { sphere = 1 }\nboundary = {}', "must be one of { box | disk | annulus | polygon"),
+    ('name = "p"\nT = "x + w"\ndomain = { box = [[0], [1]] }\nboundary = { left = "dirichlet", right = "dirichlet" }', "uses w"),
+    ('name = "p"\nT = "x"\ndomain = { disk = { radius = -1 } }\nboundary = { boundary = "dirichlet" }', "radius must be positive"),
+    ('name = "p"\nT = "x"\ndomain = { box = [[0], [1]] }\nboundary = { left = "dirichlet" }\ncolour = 1', "unknown key 'colour'"),
+])
+def test_a_bad_problem_table_is_one_line_and_exit_2(tmp_path, capsys, table, needle):
+    study = tmp_path / "bad.toml"
+    study.write_text(f'[[problem]]\n{table}\n[[group]]\nproblem = "p"\nsolvers = ["fem-skfem"]\nresolutions = [5]\n')
+    assert main(["run-all", "--study", str(study), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
