@@ -276,7 +276,8 @@ def cmd_list(args: argparse.Namespace) -> int:
     for name in list_problems():
         try:
             p = get_problem(name)
-            desc = f"{p.dim}D, t = {', '.join(f'{t:g}' for t in p.output_times)}; {p.describe()}"
+            kinds = ", ".join(f"{part} {kind}" for part, kind in p.boundary_kinds().items())
+            desc = f"{p.dim}D, t = {', '.join(f'{t:g}' for t in p.output_times)}; {p.describe()}; boundary: {kinds}"
         except Exception as exc:  # a broken factory is listed, not raised
             desc = f"cannot be built: {exc}"
         print(f"  {name:<22} {desc}")

@@ -775,6 +775,20 @@ class Problem:
         """A copy with ``changes`` applied, e.g. ``problem.with_(output_times=(0.1,))``."""
         return dataclasses.replace(self, **changes)
 
+    def boundary_kinds(self) -> dict[str, str]:
+        """Each boundary part's kind of condition: ``"dirichlet"``, ``"neumann"`` (``"insulated"``
+        where not named), ``"convection"``, ``"radiation"``, or a sum such as ``"convection+radiation"``."""
+        out = {}
+        for part in self.domain.sides:
+            cond = self.boundary.get(part)
+            if cond is None:
+                out[part] = "insulated"
+            elif isinstance(cond, tuple):
+                out[part] = "+".join(type(c).__name__.lower() for c in cond)
+            else:
+                out[part] = type(cond).__name__.lower()
+        return out
+
     def describe(self) -> str:
         """One line for listings."""
         return str(self.info.get("title", f"{self.dim}D {'linear' if self.is_linear else 'nonlinear'} conduction"))
