@@ -8,38 +8,58 @@ and :func:`run_study`. The framework names no method, problem or study of its ow
 come in through the registry's entry points, heatbench's own as any plugin's.
 """
 
-from .geometry import Annulus, Disk, GmshDomain, Polygon
-from .manufactured import manufactured
-from .problem import (
-    STEFAN_BOLTZMANN,
-    Box,
-    Convection,
-    Dirichlet,
-    Material,
-    Neumann,
-    Problem,
-    Radiation,
-    Region,
-    evaluate_field,
-    line_points,
-)
-from .registry import (
-    get_problem,
-    get_reference,
-    get_report,
-    get_solver,
-    list_problems,
-    list_reports,
-    list_solvers,
-    list_studies,
-    register_problem,
-    register_reference,
-    register_report,
-    register_solver,
-    solver_status,
-)
-from .solution import Solution
-from .solver import ParameterError, Solver
+import importlib
+from typing import TYPE_CHECKING, Any
+
+#: Where each public name lives; imported on first use, so that ``import comparison`` (and the
+#: command line's start-up) costs nothing until a name is used.
+_WHERE = {
+    **dict.fromkeys(("Annulus", "Disk", "GmshDomain", "Polygon"), "geometry"),
+    "manufactured": "manufactured",
+    **dict.fromkeys(("STEFAN_BOLTZMANN", "Box", "Convection", "Dirichlet", "Material", "Neumann", "Problem",
+                     "Radiation", "Region", "evaluate_field", "line_points"), "problem"),
+    **dict.fromkeys(("get_problem", "get_reference", "get_report", "get_solver", "list_problems", "list_reports",
+                     "list_solvers", "list_studies", "register_problem", "register_reference", "register_report",
+                     "register_solver", "solver_status"), "registry"),
+    "Solution": "solution",
+    **dict.fromkeys(("ParameterError", "Solver"), "solver"),
+    **dict.fromkeys(("run_study", "Study"), "harness"),
+}
+
+if TYPE_CHECKING:  # for type checkers and editors: the names as if imported here
+    from .geometry import Annulus, Disk, GmshDomain, Polygon
+    from .harness import Study, run_study
+    from .manufactured import manufactured
+    from .problem import (
+        STEFAN_BOLTZMANN,
+        Box,
+        Convection,
+        Dirichlet,
+        Material,
+        Neumann,
+        Problem,
+        Radiation,
+        Region,
+        evaluate_field,
+        line_points,
+    )
+    from .registry import (
+        get_problem,
+        get_reference,
+        get_report,
+        get_solver,
+        list_problems,
+        list_reports,
+        list_solvers,
+        list_studies,
+        register_problem,
+        register_reference,
+        register_report,
+        register_solver,
+        solver_status,
+    )
+    from .solution import Solution
+    from .solver import ParameterError, Solver
 
 __version__ = "0.1.0"
 
@@ -81,9 +101,13 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):  # run_study pulls in pandas; keep `import comparison` light
-    if name in {"run_study", "Study"}:
-        from . import harness
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'comparison' has no attribute {name!r}")
 
-        return getattr(harness, name)
-    raise AttributeError(name)
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

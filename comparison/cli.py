@@ -457,9 +457,13 @@ COMMANDS = {"list": cmd_list, "run": cmd_run, "run-all": cmd_run_all, "report": 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``heatbench`` console script."""
-    from .records import StudyInputError
-    from .registry import UnknownNameError
-    from .solver import ParameterError
+    try:  # a Ctrl-C while the libraries load is one line too
+        from .records import StudyInputError
+        from .registry import UnknownNameError
+        from .solver import ParameterError
+    except KeyboardInterrupt:
+        print("heatbench: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
     args = _parser().parse_args(argv)
     try:
