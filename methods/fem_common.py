@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from comparison.problem import Problem
+from comparison.problem import Box, Problem
 from comparison.solver import ParameterError, Solver
 from comparison.timestep import implicit_step
 
@@ -21,6 +21,13 @@ CELL_CHOICES: tuple[str, ...] = ("auto", "interval", "triangle", "quadrilateral"
 DATA_CHOICES: tuple[str, ...] = ("quadrature", "interpolation")
 #: Cells whose Lagrange element Q_p is a tensor product (total degree ``dim * p``).
 TENSOR_CELLS: frozenset[str] = frozenset({"quadrilateral", "hexahedron"})
+
+
+def cells_for(problem: Problem) -> tuple[str, ...]:
+    """The cells that fit ``problem``'s domain, the default first: :data:`CELLS` of its dimension on a
+    :class:`~comparison.problem.Box`; triangles only on a meshed domain (``Disk``, ``Annulus``,
+    ``Polygon``, ``GmshDomain``: :meth:`~comparison.geometry.DomainMesh` holds gmsh triangles)."""
+    return CELLS.get(problem.dim, ()) if isinstance(problem.domain, Box) else ("triangle",)
 
 
 def default_quadrature_degree(cell: str, degree: int) -> int:
@@ -66,12 +73,15 @@ class LagrangeFem(Solver):
         return p
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
-        """Any 1D-3D box problem; an explicit ``cell`` (in ``self.params``) must fit the dimension."""
+        """Any 1D-3D box problem (meshed domains: the subclass lists their features); an explicit ``cell``
+        (in ``self.params``) must fit the domain (:func:`cells_for`)."""
         if problem.dim not in CELLS:
             return False, f"{problem.dim}D domains are not supported"
         cell = self.params.get("cell", "auto")
-        if cell not in ("auto", None) and cell not in CELLS[problem.dim]:
-            return False, f"cell {cell!r} does not fit a {problem.dim}D domain (use one of {', '.join(CELLS[problem.dim])})"
+        fits = cells_for(problem)
+        if cell not in ("auto", None) and cell not in fits:
+            where = f"a {problem.dim}D domain" if isinstance(problem.domain, Box) else f"a {type(problem.domain).__name__} mesh"
+            return False, f"cell {cell!r} does not fit {where} (use one of {', '.join(fits)})"
         return True, None
 
     def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
@@ -87,7 +97,7 @@ class LagrangeFem(Solver):
         if int(resolution) < 2:
             raise ValueError(f"{self.name}: resolution={resolution!r} needs at least 2 points per edge")
         self.problem = problem
-        self.cell = CELLS[problem.dim][0] if p["cell"] == "auto" else p["cell"]
+        self.cell = cells_for(problem)[0] if p["cell"] == "auto" else p["cell"]
         #: the step: as given, or for dt = "auto" the rule of comparison.timestep (fits any units)
         self.dt = implicit_step(problem, problem.domain.spacing(resolution)) if p["dt"] == "auto" else float(p["dt"])
         return p

@@ -68,7 +68,8 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from comparison.problem import Box, FluxCondition, Neumann, Problem, evaluate_field
+from comparison.geometry import GmshDomain
+from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
@@ -104,6 +105,75 @@ def structured_mesh(domain: Box, resolution: int, cell: str) -> Any:
     if cell == "interval":
         return mesh_type(axes[0])
     return mesh_type.init_tensor(*axes)
+
+
+def domain_mesh(domain: Any, resolution: int) -> tuple[Any, dict[str, IntArray]]:
+    """The scikit-fem ``MeshTri`` of a meshed domain (``domain.mesh(resolution)``, gmsh triangles) with
+    its boundary parts named (``mesh.boundaries``), and the facet indices of each part.
+
+    A part's facets are the mesh facets whose node pairs are the part's segments in
+    ``DomainMesh.facets`` / ``facet_parts``, so nothing depends on a tolerance (a straight facet
+    of a curved part has its midpoint off the curve).
+    """
+    import skfem
+
+    dm = domain.mesh(int(resolution))
+    mesh = skfem.MeshTri(np.asarray(dm.points, dtype=float), np.asarray(dm.cells, dtype=np.int64).T)
+    n = mesh.nvertices
+    facet_of = dict(zip((mesh.facets[0].astype(np.int64) * n + mesh.facets[1]).tolist(), range(mesh.nfacets)))
+    pairs = np.sort(np.asarray(dm.facets, dtype=np.int64), axis=1)
+    keys = (pairs[:, 0] * n + pairs[:, 1]).tolist()
+    missing = [k for k in keys if k not in facet_of]
+    if missing:
+        raise ValueError(f"{len(missing)} boundary segments of the {type(domain).__name__} mesh are not edges of its triangles")
+    index = np.array([facet_of[k] for k in keys], dtype=np.int64)
+    parts = {name: np.unique(index[dm.facet_parts == i]) for i, name in enumerate(dm.parts)}
+    return mesh.with_boundaries(parts), parts
+
+
+def curve_projection(domain: Any, part: str) -> Callable[[FloatArray], FloatArray] | None:
+    """The closest-point projection onto a curved boundary part, where the geometry is known exactly:
+    the circles of a ``Disk`` and an ``Annulus`` (:math:`x \\mapsto c + R\\,(x - c)/|x - c|`). None for
+    straight parts (``Polygon``) and for a ``GmshDomain`` (its curves are known only through the mesh)."""
+    from comparison.geometry import Annulus, Disk
+
+    if isinstance(domain, Disk):
+        radius = domain.radius
+    elif isinstance(domain, Annulus):
+        radius = domain.inner if part == "inner" else domain.outer
+    else:
+        return None
+    c = np.asarray(domain.center, dtype=float)[:, None]
+
+    def project(x: FloatArray) -> FloatArray:
+        d = x - c
+        return c + radius * d / np.hypot(d[0], d[1])
+
+    return project
+
+
+def isoparametric_mesh(mesh: Any, domain: Any, parts: Mapping[str, IntArray]) -> Any:
+    """The quadratic (isoparametric) ``MeshTri2`` of ``mesh`` with the midpoint of every facet of a curved
+    part moved onto the curve (:func:`curve_projection`); ``mesh`` itself if no part is curved.
+
+    Straight-sided P2 triangles on a curved domain make a geometry error of :math:`O(h^2)` in the
+    L2 norm (the area between chord and arc); with the midpoints on the circle the boundary is
+    interpolated quadratically, an error of :math:`O(h^3)`, and P2 keeps its order 3 (Ciarlet and
+    Raviart 1972; Brenner and Scott, *The Mathematical Theory of Finite Element Methods*, 10.2).
+    """
+    import skfem
+
+    projections = {name: curve_projection(domain, name) for name in parts}
+    if all(f is None for f in projections.values()):
+        return mesh
+    curved = skfem.MeshTri2.from_mesh(skfem.MeshTri1(mesh.p, mesh.t))
+    doflocs = curved.doflocs.copy()
+    for name, facets in parts.items():
+        project = projections[name]
+        if project is not None and facets.size:
+            on = curved.dofs.get_facet_dofs(facets).flatten()  # vertices (on the curve already) and midpoints
+            doflocs[:, on] = project(doflocs[:, on])
+    return dataclasses.replace(curved, doflocs=doflocs).with_boundaries(dict(parts))
 
 
 def lagrange_element(cell: str, degree: int) -> Any:
@@ -321,6 +391,83 @@ class ProbeInterpolator:
         return P @ np.asarray(nodal, dtype=float)
 
 
+class MeshProbeInterpolator:
+    """Evaluate the FE function on a meshed domain (``Disk``, ``Polygon``, ...) at points ``x``.
+
+    Each point is located in the straight triangulation of the mesh vertices (a curved P2 cell
+    differs from its straight triangle only by the cap between chord and arc) and mapped back
+    to the reference cell (through the quadratic map on a curved mesh). A point of the domain
+    outside every cell (between a curved boundary and its chords) is moved to the closest point
+    of the nearest boundary facet, a distance of :math:`O(h^2)`; points outside the domain are an
+    error. Probe matrices are cached per point set.
+    """
+
+    def __init__(self, basis: Any, domain: Any, cache_size: int = 8) -> None:
+        from matplotlib.tri import Triangulation
+
+        self._basis, self._domain = basis, domain
+        mesh = basis.mesh
+        p, t = np.asarray(mesh.p, dtype=float), np.asarray(mesh.t)
+        self._finder = Triangulation(p[0], p[1], t.T).get_trifinder()
+        boundary = mesh.boundary_facets()
+        f = mesh.facets[:, boundary]
+        self._a, self._b = p[:, f[0]], p[:, f[1]]
+        self._cell = mesh.f2t[0, boundary]
+        self._inward = p[:, t[:, self._cell]].mean(axis=1)  # the centroid of each boundary facet's cell
+        self._cache: dict[tuple[tuple[int, ...], int], sp.csr_matrix] = {}
+        self._cache_size = cache_size
+
+    def __call__(self, x: FloatArray, nodal: FloatArray) -> FloatArray:
+        x = np.ascontiguousarray(np.asarray(x, dtype=float).reshape(2, -1))
+        key = (x.shape, hash(x.tobytes()))
+        P = self._cache.get(key)
+        if P is None:
+            inside = self._domain.contains(x, tol=1e-9 * max(self._domain.lengths))
+            if not inside.all():
+                raise ValueError(f"point {x[:, np.argmin(inside)].tolist()} lies outside the domain")
+            if len(self._cache) >= self._cache_size:
+                self._cache.pop(next(iter(self._cache)))
+            P = self._cache[key] = self.probes(x)
+        return P @ np.asarray(nodal, dtype=float)
+
+    def probes(self, x: FloatArray) -> sp.csr_matrix:
+        """The matrix of basis values at ``x``, :math:`P_{ij} = \\phi_j(x_i)` (as ``basis.probes``, with the
+        cells found here)."""
+        basis = self._basis
+        x, cells = self.located(x)
+        ref = basis.mapping.invF(x[:, :, None], tind=cells)
+        phis = np.array([basis.elem.gbasis(basis.mapping, ref, k, tind=cells)[0] for k in range(basis.Nbfun)]).ravel()
+        rows = np.tile(np.arange(x.shape[1]), basis.Nbfun)
+        cols = basis.element_dofs[:, cells].ravel()
+        return sp.coo_matrix((phis, (rows, cols)), shape=(x.shape[1], basis.N)).tocsr()
+
+    def located(self, x: FloatArray) -> tuple[FloatArray, IntArray]:
+        """The points and their cells: ``x`` itself in its straight cell, or in the curved cell of the
+        nearest boundary facet if it lies there, or else moved onto that facet (a hair towards its cell)."""
+        out = x.copy()
+        cells = np.asarray(self._finder(x[0], x[1]), dtype=np.int64)
+        ab = self._b - self._a
+        for i in np.flatnonzero(cells < 0):
+            s = np.clip(((x[:, i, None] - self._a) * ab).sum(axis=0) / (ab * ab).sum(axis=0), 0.0, 1.0)
+            foot = self._a + s * ab
+            j = int(np.argmin(np.hypot(*(foot - x[:, i, None]))))
+            cells[i] = self._cell[j]
+            if not self._in_cell(x[:, i], cells[i]):
+                out[:, i] = foot[:, j] + 1e-9 * (self._inward[:, j] - foot[:, j])
+        return out, cells
+
+    def _in_cell(self, x: FloatArray, cell: int) -> bool:
+        """Whether ``x`` lies in the (curved) cell ``cell``: its reference coordinates in the triangle."""
+        if self._basis.mapping.__class__.__name__ == "MappingAffine":
+            return False
+        try:
+            X = self._basis.mapping.invF(x[:, None, None], tind=np.array([cell]))[:, 0, 0]
+        except Exception:  # the quadratic map's Newton iteration did not converge: not in the cell
+            return False
+        eps = 1e-12
+        return bool(X[0] >= -eps and X[1] >= -eps and 1.0 - X[0] - X[1] >= -eps)
+
+
 # -- the linear step ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Exchange:
@@ -387,7 +534,8 @@ class FemSkfem(LagrangeFem):
     name = "fem-skfem"
     description = "scikit-fem Lagrange P1/P2 FEM, theta scheme (Newton/Picard for k(T) and radiation)"
     requires = ("skfem",)
-    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions"})
+    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions",
+                          "domain:disk", "domain:annulus", "domain:polygon", "domain:gmshdomain"})
     parameters = {
         "degree": 1,
         "cell": "auto",
@@ -419,12 +567,28 @@ class FemSkfem(LagrangeFem):
             p["quadrature_degree"] = int(q)
         return p
 
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
+        """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
+        isoparametric P2 mesh (:func:`isoparametric_mesh`), on disks and annuli. On a ``GmshDomain``
+        P2 stays on straight-sided triangles (its curves are known only through the mesh), so
+        :math:`\\min(3, 2)`: the geometry error of the chords, :math:`O(h^2)`, limits it to 2 where
+        the model has a curved boundary part and the data are not exact on the chords."""
+        degree = int(self.given(params)["degree"])
+        if degree == 2 and isinstance(problem.domain, GmshDomain):
+            return 2.0
+        return float(degree + 1)
+
     # -- setup -------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
         p = self.begin_setup(problem, resolution, params)
         import skfem
 
-        self.mesh = structured_mesh(problem.domain, int(resolution), self.cell)
+        self.part_facets: dict[str, IntArray] | None = None
+        if isinstance(problem.domain, Box):
+            self.mesh = structured_mesh(problem.domain, int(resolution), self.cell)
+        else:
+            mesh, self.part_facets = domain_mesh(problem.domain, int(resolution))
+            self.mesh = isoparametric_mesh(mesh, problem.domain, self.part_facets) if p["degree"] == 2 else mesh
         self.quadrature_degree = p["quadrature_degree"] or default_quadrature_degree(self.cell, p["degree"])
         try:
             self.basis = skfem.Basis(self.mesh, lagrange_element(self.cell, p["degree"]), intorder=self.quadrature_degree)
@@ -432,7 +596,12 @@ class FemSkfem(LagrangeFem):
             raise ParameterError(f"{self.name}: quadrature_degree={self.quadrature_degree} on {self.cell}s: {exc}") from None
         self.doflocs = np.asarray(self.basis.doflocs, dtype=float)
 
-        mask, _ = problem.dirichlet(self.doflocs, 0.0)
+        #: each Dirichlet side's condition and DOFs, in mapping order (a later side wins at shared corners)
+        self.dirichlet_parts = [(cond, self.boundary_dofs(side)) for side, cond in problem.boundary.items()
+                                if isinstance(cond, Dirichlet)]
+        mask = np.zeros(self.basis.N, dtype=bool)
+        for _, dofs in self.dirichlet_parts:
+            mask[dofs] = True
         self.dirichlet_dofs = np.flatnonzero(mask)
         self.free_dofs = np.flatnonzero(~mask)
 
@@ -448,6 +617,20 @@ class FemSkfem(LagrangeFem):
         self._steppers: dict[tuple[float, float, int | None, int], _Stepper] = {}
         self._exchange: Exchange | None = None
         self._nnz = self._factorizations = 0
+
+    def boundary_dofs(self, side: str) -> IntArray:
+        """The DOFs on boundary part ``side``: on a box those at ``domain.side_mask``; on a meshed domain
+        those of the part's facets (vertices and, for P2, the edge midpoints, on the curve or not)."""
+        if self.part_facets is None:
+            return np.flatnonzero(self.problem.domain.side_mask(side, self.doflocs))
+        return np.unique(self.basis.get_dofs(self.part_facets[side]).all()).astype(np.int64)
+
+    def dirichlet_values(self, t: float) -> FloatArray:
+        """The prescribed temperatures :math:`g(x_j, t)` on the Dirichlet DOFs (in ``dirichlet_dofs`` order)."""
+        values = np.zeros(self.basis.N)
+        for cond, dofs in self.dirichlet_parts:
+            values[dofs] = evaluate_field(cond.value, self.doflocs[:, dofs], t)
+        return values[self.dirichlet_dofs]
 
     def mass_matrix(self) -> sp.csr_matrix:
         """:math:`M = m(\\phi_j, \\phi_i)` (:func:`mass_integrand`); a heat capacity that is one number
@@ -481,12 +664,15 @@ class FemSkfem(LagrangeFem):
         import skfem
 
         domain = self.problem.domain
-        facets = self.mesh.facets_satisfying(lambda x: domain.side_mask(side, x), boundaries_only=True)
+        if self.part_facets is None:
+            facets = self.mesh.facets_satisfying(lambda x: domain.side_mask(side, x), boundaries_only=True)
+        else:
+            facets = self.part_facets[side]
         basis = skfem.FacetBasis(self.mesh, self.basis.elem, facets=facets, intorder=self.quadrature_degree)
         ops = quadrature_operators(basis, gradients=False)
         conditions = self.problem.flux_conditions(side)
         if self.params["data"] == "interpolation":
-            dofs = np.flatnonzero(domain.side_mask(side, self.doflocs))
+            dofs = self.boundary_dofs(side)
 
             def interpolant(f: Any) -> Interpolant:
                 return Interpolant(f, dofs, self.doflocs[:, dofs], ops)
@@ -635,7 +821,7 @@ class FemSkfem(LagrangeFem):
         for t, h, theta, out in rannacher_steps(time_steps(problem.output_times, self.dt), p["startup_steps"], p["theta"]):
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
-            _, g = problem.dirichlet(self.doflocs[:, self.dirichlet_dofs], t)
+            g = self.dirichlet_values(t)
             if X_old is not None:
                 X_new = self.exchange(t) if self.exchange_parts else X_old
                 T = self.linear_step(T, h, theta, g, F_theta, X_old, X_new)
@@ -663,5 +849,6 @@ class FemSkfem(LagrangeFem):
             times=np.asarray(problem.output_times),
             values=values,
             counters=counters,
-            interpolator=ProbeInterpolator(self.basis),
+            interpolator=ProbeInterpolator(self.basis) if self.part_facets is None
+            else MeshProbeInterpolator(self.basis, self.problem.domain),
         )
