@@ -49,11 +49,19 @@ hexahedra and on the facets of 2D cells; scikit-fem's symmetric tables on triang
 In both, Dirichlet values and the initial state are nodal (the interpolant), and the material
 (:math:`k`, :math:`\\rho c`) is evaluated at the quadrature points.
 
-Meshes are structured boxes with ``problem.domain.grid_shape(N)`` vertices per axis:
+Meshes. On a box, structured with ``problem.domain.grid_shape(N)`` vertices per axis:
 ``MeshLine`` (interval), ``MeshTri.init_tensor`` (each square split by the diagonal from its
 lower-left to its upper-right corner, "/"), ``MeshQuad.init_tensor``, ``MeshTet.init_tensor`` and
-``MeshHex.init_tensor``. The DOFs are the Lagrange nodes (vertices, and for P2 edge midpoints, and
-face and cell centres on quadrilaterals and hexahedra), so nodal values are the DOF values.
+``MeshHex.init_tensor``. On a meshed domain (``Disk``, ``Annulus``, ``Polygon``, ``GmshDomain``) the
+gmsh triangles of ``problem.domain.mesh(N)`` as a ``MeshTri`` (:func:`domain_mesh`), each boundary
+part's facets named from ``DomainMesh.facets``/``facet_parts``: Dirichlet DOFs and the facet
+integrals of a part are taken from its facets, not from a tolerance around the curve. Regions
+of a ``GmshDomain`` are its physical surfaces, which the mesh follows, so an interface lies on
+element edges. For P2 on a disk or an annulus the mesh is isoparametric (:func:`isoparametric_mesh`:
+``MeshTri2`` with the boundary edge midpoints on the circle), so P2 keeps order 3 there; on polygons
+the straight edges are exact. The DOFs are the Lagrange nodes (vertices, and for P2 edge
+midpoints, and face and cell centres on quadrilaterals and hexahedra), so nodal values are the
+DOF values.
 """
 
 from __future__ import annotations
@@ -414,6 +422,7 @@ class MeshProbeInterpolator:
         self._a, self._b = p[:, f[0]], p[:, f[1]]
         self._cell = mesh.f2t[0, boundary]
         self._inward = p[:, t[:, self._cell]].mean(axis=1)  # the centroid of each boundary facet's cell
+        self._affine = bool(getattr(mesh, "affine", True))  # False for the quadratic MeshTri2
         self._cache: dict[tuple[tuple[int, ...], int], sp.csr_matrix] = {}
         self._cache_size = cache_size
 
@@ -458,8 +467,8 @@ class MeshProbeInterpolator:
 
     def _in_cell(self, x: FloatArray, cell: int) -> bool:
         """Whether ``x`` lies in the (curved) cell ``cell``: its reference coordinates in the triangle."""
-        if self._basis.mapping.__class__.__name__ == "MappingAffine":
-            return False
+        if self._affine:
+            return False  # a straight cell: the triangulation's search was final
         try:
             X = self._basis.mapping.invF(x[:, None, None], tind=np.array([cell]))[:, 0, 0]
         except Exception:  # the quadratic map's Newton iteration did not converge: not in the cell
@@ -496,7 +505,8 @@ class FemSkfem(LagrangeFem):
     """scikit-fem Lagrange P1/P2 with the theta scheme; Newton or Picard for k(T), k(x, T) and radiation.
 
     Supports every flux condition (Neumann, convection, radiation and their sums), k(x, T),
-    :math:`\\rho c(x)` and regions on boxes in 1D-3D, on every cell type below.
+    :math:`\\rho c(x)` and regions on boxes in 1D-3D, on every cell type below, and on the meshed 2D
+    domains (disk, annulus, polygon, gmsh model) on triangles.
 
     Parameters
     ----------
@@ -569,10 +579,10 @@ class FemSkfem(LagrangeFem):
 
     def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
         """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
-        isoparametric P2 mesh (:func:`isoparametric_mesh`), on disks and annuli. On a ``GmshDomain``
-        P2 stays on straight-sided triangles (its curves are known only through the mesh), so
-        :math:`\\min(3, 2)`: the geometry error of the chords, :math:`O(h^2)`, limits it to 2 where
-        the model has a curved boundary part and the data are not exact on the chords."""
+        isoparametric P2 mesh (:func:`isoparametric_mesh`), on disks and annuli. 2 for P2 on a
+        ``GmshDomain``: it stays on straight-sided triangles (its curves are known only through the
+        mesh), and on a curved part the geometry error of the chords, :math:`O(h^2)` in L2, limits the
+        order to 2 (a model with straight edges only does better than claimed)."""
         degree = int(self.given(params)["degree"])
         if degree == 2 and isinstance(problem.domain, GmshDomain):
             return 2.0
