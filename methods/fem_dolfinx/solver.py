@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from comparison.problem import Dirichlet, FluxCondition, Neumann, Problem
+from comparison.problem import Convection, Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
@@ -91,8 +91,34 @@ class ConvergenceError(RuntimeError):
     """A nonlinear time step did not converge."""
 
 
+class _Arithmetic:
+    """A stand-in for T that allows arithmetic only: a k(T) that maps it to an :class:`_Arithmetic`
+    is a rational expression in T, which UFL can take too. Anything else (a numpy function,
+    ``float(T)``, a comparison) raises at once: calling such a k with a UFL coefficient may loop
+    forever (``np.asarray`` of a UFL expression does)."""
+
+    __array_ufunc__ = None  # numpy functions refuse it
+
+    def _op(self, *other: Any) -> _Arithmetic:
+        if not all(isinstance(o, (_Arithmetic, int, float)) for o in other):
+            raise TypeError("not arithmetic")
+        return self
+
+    __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = _op
+    __truediv__ = __rtruediv__ = __pow__ = __neg__ = __pos__ = _op
+
+    def __float__(self) -> float:
+        raise TypeError("T is not a number here")
+
+
 def _ufl_conductivity_problem(problem: Problem) -> str | None:
-    """None when ``k(T)`` applied to a UFL coefficient gives a UFL expression, else the reason."""
+    """None when ``k(T)`` is arithmetic on T (:class:`_Arithmetic`) and gives a UFL expression on a
+    UFL coefficient, else the reason."""
+    k_of = problem.material.conductivity
+    try:
+        k_of(_Arithmetic())
+    except Exception as exc:
+        return f"k(T) is not arithmetic on T ({type(exc).__name__}: {exc})"
     try:
         import basix.ufl
         import dolfinx_solver  # noqa: F401
@@ -101,10 +127,9 @@ def _ufl_conductivity_problem(problem: Problem) -> str | None:
         cell = CELLS[problem.dim][0]
         domain = ufl.Mesh(basix.ufl.element("Lagrange", cell, 1, shape=(problem.dim,)))
         T = ufl.Coefficient(ufl.FunctionSpace(domain, basix.ufl.element("Lagrange", cell, 1)))
-        k = problem.material.conductivity(T)
+        k = k_of(T)
     except Exception as exc:
-        return (f"k(T) cannot be written in UFL ({type(exc).__name__}: {exc}); fem-dolfinx needs a conductivity "
-                "built from arithmetic on T (e.g. 1 + b*T + g*T**2)")
+        return f"k(T) cannot be written in UFL ({type(exc).__name__}: {exc})"
     if isinstance(k, (int, float)) or isinstance(k, ufl.core.expr.Expr):
         return None
     return f"k(T) applied to a UFL coefficient returned {type(k).__name__}, not a UFL expression"
@@ -412,7 +437,8 @@ class FemDolfinx(LagrangeFem):
                 self.flux_terms.append(_FluxTerm(side, self.side_ids[side], cond, data))
         self.data = ([self.source] if self.source is not None else []) + [d for f in self.flux_terms
                                                                            for d in f.data.values()]
-        self.robin_data = [d for f in self.flux_terms if not isinstance(f.condition, Neumann) for d in f.data.values()]
+        # what the matrix of a linear problem depends on: the h of convection (its ambient is load)
+        self.robin_data = [f.data["h"] for f in self.flux_terms if isinstance(f.condition, Convection)]
         self.has_load = bool(self.source is not None or self.flux_terms)
 
     def _update_data(self, t: float) -> bool:
