@@ -55,7 +55,13 @@ def evaluate_field(f: Field, x: npt.ArrayLike, t: float) -> FloatArray:
     n = x.shape[1]
     if callable(f):
         v = np.asarray(f(x, t), dtype=float)
-        return np.broadcast_to(v, (n,)).copy() if v.ndim == 0 or v.shape != (n,) else v
+        if v.shape == (n,):
+            return v
+        if v.size != 1:
+            name = getattr(f, "__name__", type(f).__name__)
+            raise ValueError(f"the field {name} returned shape {v.shape} for {n} points; a field f(x, t) takes x of "
+                             f"shape (dim, n) and returns shape (n,) (or one number)")
+        return np.full(n, float(v.reshape(())))
     return np.full(n, float(f))
 
 
@@ -82,6 +88,8 @@ class Box:
         up = tuple(float(v) for v in np.atleast_1d(self.upper))
         if len(lo) != len(up) or not 1 <= len(lo) <= 3:
             raise ValueError(f"Box needs lower and upper of equal length 1-3, got {self.lower!r}, {self.upper!r}")
+        if not all(math.isfinite(v) for v in lo + up):
+            raise ValueError(f"Box corners must be finite, got lower {lo}, upper {up}")
         if any(not (u > l) for l, u in zip(lo, up)):
             raise ValueError(f"Box upper {up} must exceed lower {lo} on every axis")
         object.__setattr__(self, "lower", lo)

@@ -183,3 +183,36 @@ def test_dt_auto_is_a_parameter_value():
     assert coerce("s", "dt", "1e-3", "auto") == 1e-3
     with pytest.raises(ParameterError, match="dt='soon' is not a number"):
         coerce("s", "dt", "soon", "auto")
+
+
+# -- property tests: any Problem construction ends in a Problem or one clear error ----------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5), st.just("abc"), st.none())
+KINDS = {"dirichlet": lambda a, b: Dirichlet(a), "neumann": lambda a, b: Neumann(a), "convection": Convection,
+         "radiation": Radiation, "sum": lambda a, b: [Neumann(a), Convection(b, a)], "number": lambda a, b: a}
+conditions = st.tuples(st.sampled_from(sorted(KINDS)), numbers, numbers)  # built inside the test: building may refuse
+
+
+@settings(max_examples=150, deadline=None)
+@given(lo=st.lists(numbers, min_size=1, max_size=3), hi=st.lists(numbers, min_size=1, max_size=3),
+       k=numbers, c=numbers, side=st.sampled_from(["left", "right", "top", "front", "rim", ""]), cond=conditions,
+       times=st.lists(numbers, max_size=3), probe=st.lists(numbers, max_size=3))
+def test_any_problem_construction_is_a_problem_or_one_clear_error(lo, hi, k, c, side, cond, times, probe):
+    try:
+        bc = {side: KINDS[cond[0]](cond[1], cond[2])}
+        p = Problem("p", Box(tuple(lo), tuple(hi)), Material(k, c), bc, 0.0, tuple(times), probes={"a": tuple(probe)})
+    except (ValueError, TypeError) as exc:  # the only errors bad data may raise, each with its sentence
+        assert str(exc) and "\n" not in str(exc).strip()
+        return
+    assert p.dim == len(lo) and all(t > 0 for t in p.output_times)  # what was accepted is valid
+    assert p.domain.contains(np.array(p.probes["a"])[:, None], tol=1e-6)[0]
+
+
+def test_a_field_of_the_wrong_shape_is_named():
+    p = rod(initial=lambda x, t: np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"returned shape \(2, 3\) for 7 points"):
+        p.initial_values(np.linspace(0, 1, 7)[None, :])
+    with pytest.raises(ValueError, match="Box corners must be finite"):
+        Box((0.0,), (float("inf"),))
