@@ -22,8 +22,9 @@ pytest.importorskip("dolfinx_solver")
 from comparison import Box, Dirichlet, Material, Neumann, Problem  # noqa: E402
 from comparison.manufactured import manufactured  # noqa: E402
 from comparison.problem import Convection  # noqa: E402
+from methods.fem_common import default_quadrature_degree  # noqa: E402
 from methods.fem_dolfinx import FemDolfinx  # noqa: E402
-from methods.fem_dolfinx.quadrature import default_quadrature_degree, quadrature_rule  # noqa: E402
+from methods.fem_dolfinx.quadrature import quadrature_rule  # noqa: E402
 
 run = partial(run_solver, FemDolfinx)
 SQUARE = Box((0.0, 0.0), (1.0, 1.0))

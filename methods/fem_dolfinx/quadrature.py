@@ -12,7 +12,7 @@ with :math:`f(x_q)` the callable's own values. The rule is scikit-fem's
 (``skfem.quadrature.get_quadrature``: Gauss-Legendre tensor rules on intervals,
 quadrilaterals and hexahedra, the tabulated symmetric rules of Dunavant and Keast on
 triangles and tetrahedra), of the degree scikit-fem's ``Basis`` uses by default, twice the
-element's highest total degree (:func:`default_quadrature_degree`), so that ``fem-dolfinx``
+element's highest total degree (:func:`~methods.fem_common.default_quadrature_degree`), so that ``fem-dolfinx``
 and ``fem-skfem`` integrate data at the same points. On the boundary the data live on a
 submesh of the side's facets (``dolfinx.mesh.create_submesh``), in the quadrature space of the
 facet cell, and enter the ``ds`` integrals of the parent mesh through the submesh's entity map.
@@ -29,18 +29,9 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int32]
 
-#: Cells whose Lagrange spaces are tensor products (Q_p: total degree p * dim).
-TENSOR_CELLS: tuple[str, ...] = ("quadrilateral", "hexahedron")
 #: The facet cell of each cell.
 FACET_CELLS: dict[str, str] = {"interval": "point", "triangle": "interval", "quadrilateral": "interval",
                                "tetrahedron": "triangle", "hexahedron": "quadrilateral"}
-_DIM = {"point": 0, "interval": 1, "triangle": 2, "quadrilateral": 2, "tetrahedron": 3, "hexahedron": 3}
-
-
-def default_quadrature_degree(cell: str, degree: int) -> int:
-    """scikit-fem's default ``intorder``: twice the highest total degree of the Lagrange element,
-    :math:`2p` on intervals and simplices, :math:`2p\\,d` on quadrilaterals and hexahedra (``Q_p``)."""
-    return 2 * degree * (_DIM[cell] if cell in TENSOR_CELLS else 1)
 
 
 def quadrature_rule(cell: str, degree: int) -> tuple[FloatArray, FloatArray]:

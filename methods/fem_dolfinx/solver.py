@@ -72,19 +72,17 @@ from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
 
-from ..fem_common import CELL_CHOICES, CELLS, LagrangeFem
+from ..fem_common import CELL_CHOICES, CELLS, DATA_CHOICES, LagrangeFem, default_quadrature_degree
 from ..schedule import rannacher_steps, time_steps
 from . import forms
 from .data import CellMaterial, Datum
 from .mesh import DIAGONALS, PointEvaluator, structured_mesh
-from .quadrature import FACET_CELLS, Samples, default_quadrature_degree, lagrange_samples, quadrature_samples
+from .quadrature import FACET_CELLS, Samples, lagrange_samples, quadrature_samples
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Options prefix of the PETSc objects of this solver.
 _PREFIX = "heatbench_fem_dolfinx_"
-#: How the source and the boundary data enter the forms (the ``data`` parameter).
-DATA_CHOICES: tuple[str, ...] = ("quadrature", "interpolation")
 
 
 class ConvergenceError(RuntimeError):
@@ -198,7 +196,7 @@ class FemDolfinx(LagrangeFem):
         The source and the boundary data (Neumann fluxes, h and ambient of convection,
         emissivity and ambient of radiation): evaluated at the quadrature points, or
         interpolated into the FE space. Numbers are constants either way.
-    quadrature_degree : int or None
+    quadrature_degree : int >= 2 or None
         Degree of the quadrature rule (scikit-fem's). None: scikit-fem's default, twice the
         element's total degree (2p; 2p dim on quadrilaterals and hexahedra), for the data, the
         materials that vary in space and the boundary fluxes, while the forms of polynomials
@@ -257,12 +255,13 @@ class FemDolfinx(LagrangeFem):
 
     @classmethod
     def resolve(cls, params: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """The defaults merged with ``params``; ``quadrature_degree`` must be None or a positive integer."""
+        """The checks of :meth:`LagrangeFem.resolve`, and ``quadrature_degree`` an integer >= 2 or None
+        (as in ``fem-skfem``, whose rules of degree 0 and 1 are those of degree 2)."""
         p = super().resolve(params)
         q = p["quadrature_degree"]
         if q is not None:
-            if not (float(q).is_integer() and q >= 1):
-                raise ParameterError(f"{cls.name}: quadrature_degree={q!r} must be a positive integer (or None)")
+            if not (float(q).is_integer() and q >= 2):
+                raise ParameterError(f"{cls.name}: quadrature_degree={q:g} must be an integer of at least 2 (or None)")
             p["quadrature_degree"] = int(q)
         return p
 
@@ -521,7 +520,7 @@ class FemDolfinx(LagrangeFem):
 
         msh, V, dx = self.msh, self.V, self.dx
         v = ufl.TestFunction(V)
-        self.h_c = fem.Constant(msh, PETSc.ScalarType(self.params["dt"]))
+        self.h_c = fem.Constant(msh, PETSc.ScalarType(self.dt))
         self.theta_c = fem.Constant(msh, PETSc.ScalarType(self.params["theta"]))
         u, u0, h, th = self.u, self.u_old, self.h_c, self.theta_c
         R = (forms.mass(self.c, u - u0, v, dx)
@@ -734,7 +733,7 @@ class FemDolfinx(LagrangeFem):
             self._assemble_load(self.load_vecs[1])
         self._advance_data()
         steps = iterations = 0
-        march = rannacher_steps(time_steps(problem.output_times, p["dt"]), p["startup_steps"], p["theta"])
+        march = rannacher_steps(time_steps(problem.output_times, self.dt), p["startup_steps"], p["theta"])
         for t, h, theta, out in march:
             changed = self._update_data(t)
             if linear:
