@@ -327,13 +327,27 @@ if MPI.COMM_WORLD.rank == 0:
 """
 
 
+def _model_problem() -> Problem:
+    """Convection plus radiation on one side (data on a facet submesh), k(x, T) sampled at the
+    quadrature points, a region: the wider problem model on a distributed mesh."""
+    from comparison.manufactured import manufactured
+
+    p = manufactured("300 + 40*sin(2*x)*cos(y)*(1 + t)", Box((0.0, 0.0), (1.0, 0.5)),
+                     {"left": "dirichlet", "bottom": "convection", "top": "neumann",
+                      "right": ("radiation", {"emissivity": 0.2, "ambient": 280.0})}, k="2 + x + T/100",
+                     output_times=(0.05, 0.1))
+    return p.with_(regions={"right": (lambda x: x[0] > 0.5, p.material)})  # the same material, found per point
+
+
 def mpi_cases() -> list[dict]:
-    """A linear 2D case (P2 triangles, CN, time-dependent Dirichlet, flux, source) and the
-    nonlinear 1D case (Newton): probe values, gathered points and values."""
+    """A linear 2D case (P2 triangles, CN, time-dependent Dirichlet, flux, source), the nonlinear
+    1D case (Newton) and the wider model (:func:`_model_problem`, Newton): probe values, gathered
+    points and values."""
     out = []
     for problem, resolution, params in [
         (_mixed_problem(2), 9, dict(degree=2, cell="triangle", theta=0.5, dt=0.002)),
         (kirchhoff_problem(0.2), 21, dict(degree=2, theta=0.5, dt=0.01)),
+        (_model_problem(), 9, dict(degree=2, cell="triangle", theta=0.5, dt=0.01)),
     ]:
         sol = run(problem, resolution, **params).solution
         x = sample_points(problem.domain, 6)
