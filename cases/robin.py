@@ -12,6 +12,8 @@
   cooled by convection; the problem starts from it and must stay there.
 - ``manufactured-3d``: a smooth manufactured solution on the unit cube with one convective
   side, k(x) and the rest Dirichlet (:func:`comparison.manufactured`).
+- ``lshape-2d``: the L-shape heated along two edges; the re-entrant corner's ``r^(2/3)``
+  singularity; a fine fem-skfem P2 run as the reference.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from comparison import (
     Dirichlet,
     Disk,
     Material,
+    Polygon,
     Problem,
     manufactured,
     register_problem,
@@ -202,3 +205,20 @@ def manufactured_3d() -> Problem:
     return manufactured("exp(-t) * sin(pi*x/2) * cos(y) * (1 + z)", Box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), kinds,
                         k="1 + x", name="manufactured-3d", output_times=(0.05, 0.1))
 
+
+
+@register_problem("lshape-2d")
+def lshape_2d() -> Problem:
+    """The L-shape ``[0, 1]^2`` minus ``[0.5, 1]^2`` from T = 0, heated to T = 1 along its two long
+    outer edges (x = 0 and y = 0), the rest insulated: the re-entrant corner at (0.5, 0.5) makes
+    the gradient singular, ``T ~ r^(2/3)``, so no method reaches its smooth order there. No closed
+    form: a fine fem-skfem P2 run is the reference."""
+    domain = Polygon([(0.0, 0.0), (1.0, 0.0), (1.0, 0.5), (0.5, 0.5), (0.5, 1.0), (0.0, 1.0)])
+    return Problem(
+        name="lshape-2d", domain=domain, material=Material(1.0, 1.0),
+        boundary={"edge0": Dirichlet(1.0), "edge5": Dirichlet(1.0)}, initial=0.0, output_times=(0.05, 0.2),
+        reference="skfem", probes={"corner": (0.5, 0.5), "inner": (0.25, 0.25)},
+        lines={"diagonal": ((0.0, 0.0), (0.5, 0.5))},
+        # T - T_corner ~ r^(2/3) sin(2 theta / 3): max-norm errors fall as h^(2/3) on uniform meshes
+        info={"title": "L-shape heated along two edges: a re-entrant corner singularity (r^(2/3))", "max_order": 2 / 3},
+    )

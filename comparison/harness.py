@@ -175,7 +175,7 @@ def run_job(job: Job) -> RunResult:
             row.update(status="skipped", message=reason or "not supported")
             return RunResult(row, values)
         with contextlib.suppress(Exception):
-            row["expected_order"] = solver.expected_order(problem)
+            row["expected_order"] = _expected(solver.expected_order(problem), problem)
         with limit:
             t0 = time.perf_counter()
             solver.setup(problem, job.resolution)
@@ -224,6 +224,15 @@ def _describe(obj: Any) -> str:
         return "None"
     name = type(obj).__name__
     return f"{'an' if name[:1].lower() in 'aeiou' else 'a'} {name}"
+
+
+def _expected(order: float | None, problem: Problem) -> float | None:
+    """The solver's order, capped by the problem's ``info["max_order"]``: what its solution's
+    regularity allows in the max norm (a re-entrant corner's singularity, say)."""
+    limit = problem.info.get("max_order")
+    if order is None or limit is None:
+        return order
+    return min(float(order), float(limit))
 
 
 def _one_line(exc: BaseException) -> str:

@@ -78,7 +78,7 @@ import scipy.sparse.linalg as spla
 
 from comparison.geometry import GmshDomain
 from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field
-from comparison.registry import register_solver
+from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
 
@@ -862,3 +862,44 @@ class FemSkfem(LagrangeFem):
             interpolator=ProbeInterpolator(self.basis) if self.part_facets is None
             else MeshProbeInterpolator(self.basis, self.problem.domain),
         )
+
+
+# -- a fine run as a reference ---------------------------------------------------------------
+#: A fine run's settings: P2, Crank-Nicolson with Rannacher start-up, steps far below the spatial error.
+SKFEM_REFERENCE = {"degree": 2, "theta": 0.5, "startup_steps": 2}
+SKFEM_REFERENCE_VERSION = "1"
+
+
+@dataclass(frozen=True, eq=False)
+class SkfemReference:
+    """A fine ``fem-skfem`` run as a field ``(x, t) -> values`` at the problem's output times
+    (any domain, meshed ones included), with the settings it was made with."""
+
+    solution: Solution
+    resolution: int
+    dt: float
+    description: str
+
+    def __call__(self, x: npt.ArrayLike, t: float) -> FloatArray:
+        return self.solution.evaluate(np.asarray(x, dtype=float), float(t))
+
+
+@register_reference("skfem")
+def skfem_reference(problem: Problem, resolution: int = 97, dt: float | None = None, cache: bool = True) -> SkfemReference:
+    """A fine P2 ``fem-skfem`` run of ``problem`` (``resolution`` points on the shortest edge of
+    its bounding box; ``dt`` default a quarter of :func:`comparison.timestep.implicit_step`'s),
+    kept in memory per problem fingerprint by :mod:`comparison.references`. For problems without
+    an exact solution on domains the DOLFINx reference does not mesh (an L-shape, say)."""
+    from comparison import references
+    from comparison.timestep import implicit_step
+
+    step = float(dt) if dt is not None else implicit_step(problem, problem.domain.spacing(resolution)) / 4
+
+    def build() -> SkfemReference:
+        solver = FemSkfem(**SKFEM_REFERENCE, dt=step)
+        solver.setup(problem, int(resolution))
+        return SkfemReference(solver.solve(), int(resolution), step,
+                              f"fem-skfem P2 at N = {resolution}, Crank-Nicolson dt = {step:.3g}")
+
+    return references.cached("skfem", SKFEM_REFERENCE_VERSION, problem, {"N": int(resolution), "dt": step}, build,
+                             use=cache)

@@ -86,3 +86,16 @@ def test_manufactured_3d_has_its_features():
     p = get_problem("manufactured-3d")
     assert p.features == {"convection", "k(x)"} and p.dim == 3
     assert p.exact(np.array([[0.5], [0.5], [0.5]]), 0.0)[0] == pytest.approx(math.sin(math.pi / 4) * math.cos(0.5) * 1.5)
+
+
+def test_a_singular_problem_caps_the_expected_order_and_has_a_fine_reference():
+    from comparison import get_reference, run_study
+
+    lshape = get_problem("lshape-2d")
+    assert lshape.info["max_order"] == pytest.approx(2 / 3) and lshape.reference == "skfem"
+    ref = get_reference("skfem")(lshape.with_(output_times=(0.05,)), resolution=17, cache=False)
+    T = ref(np.array([[0.0, 0.25], [0.5, 0.25]]), 0.05)
+    assert T[0] == pytest.approx(1.0, abs=1e-12) and 0.0 < T[1] < 1.0  # the heated edge; heat arriving inside
+    decay = get_problem("decay-2d")
+    runs = run_study(decay.with_(info={**decay.info, "max_order": 0.5}), ["fem-skfem"], [5]).runs
+    assert runs["expected_order"].tolist() == [0.5]  # min(P1's 2, the problem's 0.5)
