@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from comparison.problem import Convection, Dirichlet, FluxCondition, Neumann, Problem
+from comparison.problem import Box, Convection, Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
@@ -267,10 +267,12 @@ class FemDolfinx(LagrangeFem):
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
         """Any 1D-3D box problem with a fitting ``cell`` whose flux conditions are Neumann,
-        convection or radiation; a k(T) that UFL cannot act on is sampled at quadrature points."""
+        convection or radiation (a k(T) that UFL cannot act on is sampled at the quadrature points)."""
         ok, reason = super().supports(problem)
         if not ok:
             return ok, reason
+        if not isinstance(problem.domain, Box):
+            return False, f"fem-dolfinx meshes boxes only, not a {type(problem.domain).__name__}"
         for side in problem.domain.sides:
             for cond in problem.flux_conditions(side):
                 if type(cond) not in forms.FLUX_FIELDS:
@@ -301,6 +303,8 @@ class FemDolfinx(LagrangeFem):
         self._systems: dict[tuple[float, float], _ThetaSystem] = {}
         self._system_key: tuple[int, ...] = ()
         self.factorizations = 0
+        self._cell_q: Samples | None = None  # the quadrature spaces, built when a datum or material needs them
+        self._side_q: dict[str, Samples] = {}
         with self.jit():
             self._locate_sides()
             self._setup_dirichlet()
@@ -369,14 +373,14 @@ class FemDolfinx(LagrangeFem):
     # -- materials and data ----------------------------------------------------------------
     def _cell_samples(self) -> Samples:
         """The quadrature space of the cells (built once)."""
-        if getattr(self, "_cell_q", None) is None:
+        if self._cell_q is None:
             self._cell_q = quadrature_samples(self.msh, self.cell, self.quadrature_degree, self.problem.dim)
         return self._cell_q
 
     def _side_samples(self, side: str) -> Samples:
         """Where a side's fields are evaluated: the quadrature points of the side's facets (a submesh),
         or, with ``data="interpolation"`` and in 1D (a point), the side's Lagrange nodes."""
-        cache: dict[str, Samples] = self.__dict__.setdefault("_side_q", {})
+        cache = self._side_q
         if side not in cache:
             if self.params["data"] == "interpolation" or self.problem.dim == 1:
                 cache[side] = lagrange_samples(self.V, self.problem.dim, self._side_dofs(side))
