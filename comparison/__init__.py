@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 #: command line's start-up) costs nothing until a name is used.
 _WHERE = {
     **dict.fromkeys(("Annulus", "Disk", "GmshDomain", "Polygon"), "geometry"),
-    "manufactured": "manufactured",
+    "manufactured": "mms",
     **dict.fromkeys(("STEFAN_BOLTZMANN", "Box", "Convection", "Dirichlet", "Material", "Neumann", "Problem",
                      "Radiation", "Region", "evaluate_field", "line_points"), "problem"),
     **dict.fromkeys(("get_problem", "get_reference", "get_report", "get_solver", "list_problems", "list_reports",
@@ -29,7 +29,7 @@ _WHERE = {
 if TYPE_CHECKING:  # for type checkers and editors: the names as if imported here
     from .geometry import Annulus, Disk, GmshDomain, Polygon
     from .harness import Study, run_study
-    from .manufactured import manufactured
+    from .mms import manufactured
     from .problem import (
         STEFAN_BOLTZMANN,
         Box,

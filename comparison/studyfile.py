@@ -47,7 +47,7 @@ import pandas as pd
 
 from .harness import Study, run_study
 from .jobs import check_timeout, make_jobs
-from .manufactured import manufactured
+from .mms import manufactured
 from .problem import Problem
 from .records import EXTRA_RUN_COLUMNS, EXTRA_VALUE_COLUMNS, RUN_COLUMNS, VALUE_COLUMNS, Job, RunResult, StudyInputError
 from .registry import UnknownNameError, get_problem, get_report, get_solver, list_studies

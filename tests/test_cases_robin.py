@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from comparison import get_problem
 from cases.robin import biot_roots
+from comparison import get_problem
 
 H = 1e-5  # finite-difference step: central differences err ~H^2 * derivatives ~ 1e-10
 

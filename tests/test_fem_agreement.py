@@ -18,7 +18,7 @@ pytest.importorskip("dolfinx_solver")
 pytest.importorskip("skfem")
 
 from comparison import Box, Dirichlet, Material, Neumann, Problem, Solution, get_solver  # noqa: E402
-from comparison.manufactured import manufactured  # noqa: E402
+from comparison.mms import manufactured  # noqa: E402
 from comparison.problem import Convection, Radiation  # noqa: E402
 
 RECT = Box((0.0, 0.0), (1.0, 0.5))

@@ -330,7 +330,7 @@ if MPI.COMM_WORLD.rank == 0:
 def _model_problem() -> Problem:
     """Convection plus radiation on one side (data on a facet submesh), k(x, T) sampled at the
     quadrature points, a region: the wider problem model on a distributed mesh."""
-    from comparison.manufactured import manufactured
+    from comparison.mms import manufactured
 
     p = manufactured("300 + 40*sin(2*x)*cos(y)*(1 + t)", Box((0.0, 0.0), (1.0, 0.5)),
                      {"left": "dirichlet", "bottom": "convection", "top": "neumann",

@@ -20,7 +20,7 @@ from support import run as run_solver
 pytest.importorskip("dolfinx_solver")
 
 from comparison import Box, Dirichlet, Material, Neumann, Problem  # noqa: E402
-from comparison.manufactured import manufactured  # noqa: E402
+from comparison.mms import manufactured  # noqa: E402
 from comparison.problem import Convection  # noqa: E402
 from methods.fem_common import default_quadrature_degree  # noqa: E402
 from methods.fem_dolfinx import FemDolfinx  # noqa: E402

@@ -19,8 +19,8 @@ from support import run as run_solver
 
 from comparison import Dirichlet, Material, Problem, get_problem, run_study
 from comparison.geometry import Annulus, Disk, GmshDomain, Polygon
-from comparison.manufactured import manufactured
 from comparison.metrics import observed_order
+from comparison.mms import manufactured
 from methods.fem_skfem import FemSkfem
 
 skfem = pytest.importorskip("skfem")

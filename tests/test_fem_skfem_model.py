@@ -17,7 +17,7 @@ from support import Run, observed_order
 from support import run as run_solver
 
 from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, run_study
-from comparison.manufactured import manufactured
+from comparison.mms import manufactured
 from comparison.problem import Convection, Radiation
 from methods.fem_common import default_quadrature_degree
 from methods.fem_skfem import FemSkfem

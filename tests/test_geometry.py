@@ -9,7 +9,7 @@ import pytest
 
 from comparison import Dirichlet, Material, Problem, run_study
 from comparison.geometry import Annulus, Disk, GmshDomain, Polygon
-from comparison.manufactured import manufactured
+from comparison.mms import manufactured
 
 L_SHAPE = Polygon([(0, 0), (1, 0), (1, 0.5), (0.5, 0.5), (0.5, 1), (0, 1)])
 HOLED = Polygon([(0, 0), (2, 0), (2, 1), (0, 1)], holes=[[(0.5, 0.25), (0.5, 0.75), (1.5, 0.75), (1.5, 0.25)]])

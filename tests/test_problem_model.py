@@ -11,7 +11,7 @@ import pytest
 
 from comparison import Box, Dirichlet, Material, Neumann, Problem, run_study
 from comparison.fingerprint import problem_fingerprint
-from comparison.manufactured import manufactured
+from comparison.mms import manufactured
 from comparison.problem import STEFAN_BOLTZMANN, Convection, Radiation, Region
 
 ROD = Box((0.0,), (1.0,))
@@ -147,7 +147,7 @@ def test_manufactured_refuses_bad_input_by_name(kwargs, needle):
 
 
 def test_a_manufactured_problems_fingerprint_is_its_expressions_in_every_process():
-    code = ("from comparison import Box; from comparison.manufactured import manufactured;"
+    code = ("from comparison import Box; from comparison.mms import manufactured;"
             "from comparison.fingerprint import problem_fingerprint;"
             "p = manufactured('sin(x)*exp(-t)', Box((0.0,), (1.0,)), {'left': 'dirichlet', 'right': 'convection'}, k='1+x');"
             "print(problem_fingerprint(p))")

@@ -47,7 +47,8 @@ def test_a_study_defines_its_own_manufactured_problem_and_runs_it(tmp_path, caps
     ('name = "p"\nT = "x"\ndomain = { box = [[0], [1]] }', "boundary is missing"),
     ('name = "p"\nT = "x"\ndomain = { sphere = 1 }\nboundary = {}', "must be one of { box | disk | annulus | polygon"),
     ('name = "p"\nT = "x + w"\ndomain = { box = [[0], [1]] }\nboundary = { left = "dirichlet", right = "dirichlet" }', "uses w"),
-    ('name = "p"\nT = "x"\ndomain = { disk = { radius = -1 } }\nboundary = { boundary = "dirichlet" }', "radius must be positive"),
+    ('name = "p"\nT = "x"\ndomain = { disk = { radius = -1 } }\nboundary = { boundary = "dirichlet" }',
+     "radius must be positive"),
     ('name = "p"\nT = "x"\ndomain = { box = [[0], [1]] }\nboundary = { left = "dirichlet" }\ncolour = 1', "unknown key 'colour'"),
 ])
 def test_a_bad_problem_table_is_one_line_and_exit_2(tmp_path, capsys, table, needle):

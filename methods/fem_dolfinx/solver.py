@@ -234,7 +234,7 @@ class FemDolfinx(LagrangeFem):
         "cell": "auto",
         "diagonal": "right",
         "theta": 1.0,
-        "dt": 1e-4,
+        "dt": "auto",
         "startup_steps": 0,
         "data": "quadrature",
         "quadrature_degree": None,

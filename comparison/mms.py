@@ -1,4 +1,4 @@
-"""Manufactured solutions: pick the exact temperature, derive the rest with sympy.
+"""Manufactured solutions (:func:`manufactured`): pick the exact temperature, derive the rest with sympy.
 
 Given ``T(x, t)`` (and optionally ``k(x, T)`` and ``rho c(x)``) as sympy expressions or
 strings, :func:`manufactured` derives the source and every boundary datum so that ``T``
