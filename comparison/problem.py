@@ -559,6 +559,7 @@ class Problem:
         object.__setattr__(self, "lines", _frozen_mapping(lines))
         object.__setattr__(self, "defaults", _frozen_mapping(self.defaults))
         object.__setattr__(self, "info", _frozen_mapping(self.info))
+        self._check_initial()
         object.__setattr__(self, "_linear", self._find_linear())
         self._check_material()
 
@@ -697,6 +698,20 @@ class Problem:
                 if any(not np.array_equal(m.k(np.full(x.shape[1], T), x), k0) for T in (1.0, -1.0, 300.0, 1e3)):
                     return False
         return True
+
+    def _check_initial(self) -> None:
+        """A callable initial field must give one finite value per point, checked at a few points."""
+        if not callable(self.initial):
+            return
+        x = self._samples(3)
+        try:
+            with np.errstate(all="ignore"):  # a non-finite value is reported below, not warned about
+                v = self.initial_values(x)
+        except Exception as exc:
+            raise ValueError(f"{self.name}: the initial field cannot be evaluated as f(x, t) with x of shape "
+                             f"{x.shape}: {type(exc).__name__}: {exc}") from None
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{self.name}: the initial field is not finite at x = {tuple(x[:, int(np.argmin(np.isfinite(v)))])}")
 
     def _check_material(self) -> None:
         """Conductivity and heat capacity positive and finite over the domain, at the initial

@@ -51,6 +51,16 @@ class Scale:
 
 
 @dataclasses.dataclass
+class Apply:
+    """A field made of a numpy ufunc: the ufunc is its data."""
+
+    f: object
+
+    def __call__(self, x, t):
+        return self.f(x[0])
+
+
+@dataclasses.dataclass
 class Sum:
     parts: tuple
 
@@ -118,7 +128,7 @@ b5000[2500] = 1.0
     pytest.param(Scale(1.0), Scale(2.0), id="dataclass fields"),
     pytest.param(functools.partial(Scale(1.0), b=1.0), functools.partial(Scale(1.0), b=2.0), id="partial of an object"),
     pytest.param(Method(1.0).f, Method(2.0).f, id="bound method's object"),
-    pytest.param(np.sin, np.cos, id="ufuncs"),
+    pytest.param(Apply(np.sin), Apply(np.cos), id="ufuncs"),
     pytest.param(_closure(np.array([0.123456789])), _closure(np.array([0.123456781])), id="array beyond repr digits"),
     pytest.param(_closure(a5000), _closure(b5000), id="long arrays differing in one entry"),
     pytest.param(g1, g2, id="functions"),

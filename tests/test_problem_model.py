@@ -211,8 +211,12 @@ def test_any_problem_construction_is_a_problem_or_one_clear_error(lo, hi, k, c, 
 
 
 def test_a_field_of_the_wrong_shape_is_named():
-    p = rod(initial=lambda x, t: np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"initial field cannot be evaluated .* returned shape \(2, 3\) for 3 points"):
+        rod(initial=lambda x, t: np.zeros((2, 3)))  # refused when the problem is made, before anything runs
+    with pytest.raises(ValueError, match="initial field is not finite"):
+        rod(initial=lambda x, t: np.log(x[0]) * 0 + 1 / x[0])
+    p = rod(source=lambda x, t: np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"returned shape \(2, 3\) for 7 points"):
-        p.initial_values(np.linspace(0, 1, 7)[None, :])
+        p.source_values(np.linspace(0, 1, 7)[None, :], 0.0)
     with pytest.raises(ValueError, match="Box corners must be finite"):
         Box((0.0,), (float("inf"),))
