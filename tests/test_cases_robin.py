@@ -99,3 +99,17 @@ def test_a_singular_problem_caps_the_expected_order_and_has_a_fine_reference():
     decay = get_problem("decay-2d")
     runs = run_study(decay.with_(info={**decay.info, "max_order": 0.5}), ["fem-skfem"], [5]).runs
     assert runs["expected_order"].tolist() == [0.5]  # min(P1's 2, the problem's 0.5)
+
+
+def test_a_problem_in_si_units_runs_with_the_defaults_to_the_methods_accuracy():
+    from cases.robin import convection_slab
+    from comparison import run_study
+
+    # a 5 cm steel slab at 300 degC cooling into 20 degC air (h = 500 W/m^2/K), outputs at 4-100 s
+    steel = convection_slab(L=0.05, k=45.0, rho_c=7850 * 460, h=500.0, T0=573.15, T_inf=293.15)
+    runs = run_study(steel, ["fem-skfem", "fem-dolfinx"], [21, 41]).runs.set_index(["solver", "resolution"])
+    assert (runs["status"] == "ok").all() and runs["steps"].max() <= 800  # dt = "auto": hundreds of steps, not millions
+    for solver in ("fem-skfem", "fem-dolfinx"):
+        e21, e41 = runs.loc[(solver, 21), "max_error"], runs.loc[(solver, 41), "max_error"]
+        assert e21 < 0.1  # kelvin, of a 280 K drop: dt ~ dx^2/alpha keeps backward Euler's error at P1's size
+        assert e21 / e41 > 3.0  # second order in dx, the step shrinking with dx^2
