@@ -457,15 +457,15 @@ COMMANDS = {"list": cmd_list, "run": cmd_run, "run-all": cmd_run_all, "report": 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``heatbench`` console script."""
-    try:  # a Ctrl-C while the libraries load is one line too
+    try:  # a Ctrl-C while the libraries load or the arguments are read is one line too
         from .records import StudyInputError
         from .registry import UnknownNameError
         from .solver import ParameterError
+
+        args = _parser().parse_args(argv)
     except KeyboardInterrupt:
         print("heatbench: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-
-    args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
     except (InputError, UnknownNameError, ParameterError, StudyInputError) as exc:

@@ -397,3 +397,16 @@ def test_running_out_of_memory_spoils_only_its_own_run():
     for n in (11, 21):
         assert rows[("greedy", n)].status == "error" and "MemoryError" in rows[("greedy", n)].message
         assert rows[("toy-fd", n)].status == "ok"  # in the same worker, after it
+
+
+def test_ctrl_c_before_anything_runs_is_one_line_and_exit_130(monkeypatch, capsys):
+    # a SIGINT in the first moments lands while the libraries load or the arguments are read
+    import comparison.cli as cli
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_parser", interrupted)
+    assert cli.main(["list"]) == 130
+    err = capsys.readouterr().err
+    assert err == "heatbench: interrupted\n"  # one line, no traceback
