@@ -1,4 +1,5 @@
-"""The structured DOLFINx meshes of a box, and point evaluation on a distributed mesh.
+"""The structured DOLFINx meshes of a box, the meshes of the meshed domains (:func:`domain_mesh`), and
+point evaluation on a distributed mesh.
 
 Meshes are ``dolfinx.mesh.create_interval / create_rectangle / create_box`` with
 ``problem.domain.grid_shape(N) - 1`` cells per axis. Triangles use ``diagonal="right"``: the
@@ -51,23 +52,28 @@ class PointEvaluator:
     points it holds (bounding-box tree, ``compute_collisions_points``,
     ``compute_colliding_cells``), evaluates with ``Function.eval``, and the values are gathered
     so that every rank returns all of them; a point found on several ranks takes the value of
-    the lowest rank. Points are clipped into the box first (the field lives only there).
+    the lowest rank. Points are clipped into a box first (the field lives only there); on a meshed
+    domain a point outside the domain is an error, and one of the domain outside every cell (between a
+    curved boundary and its chords, :math:`O(h^2)` away) is moved onto the nearest boundary facet.
     Collective: call it on every rank in the same order.
     """
 
-    def __init__(self, V: Any, domain: Box, cache_size: int = 8) -> None:
+    def __init__(self, V: Any, domain: Any, cache_size: int = 8) -> None:
         self._V = V
         self._domain = domain
         imap = V.dofmap.index_map
         n_local = imap.size_local + imap.num_ghosts
         self._local_to_global = imap.local_to_global(np.arange(n_local, dtype=np.int32))
-        self._cache: dict[tuple[tuple[int, ...], int], tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp]]]
+        self._cache: dict[tuple[tuple[int, ...], int], tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp], FloatArray]]
         self._cache = {}
         self._cache_size = cache_size
         self._tree = None
         self._u = None
 
-    def _locate(self, x: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp]]:
+    def _locate(self, x: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32], npt.NDArray[np.intp], FloatArray]:
+        """The points this rank evaluates, their cells, their indices in ``x`` and their distances to ``x``
+        (0 inside a cell; on a meshed domain a point between a curved boundary and its chords is moved
+        onto the nearest exterior facet, a hair towards its cell, and the rank nearest to it wins)."""
         from dolfinx import geometry
 
         key = (x.shape, hash(x.tobytes()))
@@ -77,19 +83,72 @@ class PointEvaluator:
         msh = self._V.mesh
         if self._tree is None:
             self._tree = geometry.bb_tree(msh, msh.topology.dim)
-        lo = np.asarray(self._domain.lower)[:, None]
-        up = np.asarray(self._domain.upper)[:, None]
+        dim = self._domain.dim
         pts = np.zeros((x.shape[1], 3))
-        pts[:, : x.shape[0]] = np.clip(x, lo, up).T
-        candidates = geometry.compute_collisions_points(self._tree, pts)
-        colliding = geometry.compute_colliding_cells(msh, candidates, pts)
-        offsets = np.asarray(colliding.offsets)
-        found = np.flatnonzero(offsets[1:] > offsets[:-1])
-        cells = np.asarray(colliding.array)[offsets[found]].astype(np.int32)
+        if isinstance(self._domain, Box):
+            lo = np.asarray(self._domain.lower)[:, None]
+            up = np.asarray(self._domain.upper)[:, None]
+            pts[:, :dim] = np.clip(x, lo, up).T
+        else:
+            pts[:, :dim] = x.T
+        found, cells = self._collide(pts)
+        dist = np.zeros(found.size)
+        if not isinstance(self._domain, Box):
+            hit = np.zeros(x.shape[1], dtype=np.int64)
+            hit[found] = 1
+            comm = msh.comm
+            in_cell = (comm.allreduce(hit) if comm.size > 1 else hit) > 0  # in a cell of some rank
+            inside = in_cell | self._domain.contains(x, tol=1e-9 * max(self._domain.lengths))
+            if not inside.all():
+                raise ValueError(f"point {x[:, np.argmin(inside)].tolist()} lies outside the domain")
+            missing = np.flatnonzero(~in_cell)
+            if missing.size:
+                moved, d = self._onto_boundary(pts[missing])
+                f2, c2 = self._collide(moved)
+                pts[missing[f2]] = moved[f2]
+                found = np.concatenate([found, missing[f2]])
+                cells = np.concatenate([cells, c2])
+                dist = np.concatenate([dist, d[f2]])
         if len(self._cache) >= self._cache_size:
             self._cache.pop(next(iter(self._cache)))
-        self._cache[key] = hit = (pts[found], cells, found)
+        self._cache[key] = hit = (pts[found], cells, found, dist)
         return hit
+
+    def _collide(self, pts: FloatArray) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.int32]]:
+        from dolfinx import geometry
+
+        candidates = geometry.compute_collisions_points(self._tree, pts)
+        colliding = geometry.compute_colliding_cells(self._V.mesh, candidates, pts)
+        offsets = np.asarray(colliding.offsets)
+        found = np.flatnonzero(offsets[1:] > offsets[:-1])
+        return found, np.asarray(colliding.array)[offsets[found]].astype(np.int32)
+
+    def _onto_boundary(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``pts`` moved to the closest point of this rank's nearest exterior facet, 1e-9 of the way
+        towards its cell's centroid, and their distances to that point."""
+        from dolfinx import mesh
+
+        msh = self._V.mesh
+        tdim = msh.topology.dim
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        facets = mesh.exterior_facet_indices(msh.topology)
+        if facets.size == 0:
+            return pts, np.full(len(pts), np.inf)
+        xg = msh.geometry.x
+        ends = xg[mesh.entities_to_geometry(msh, tdim - 1, facets)]  # (f, 2, 3)
+        a, ab = ends[:, 0], ends[:, 1] - ends[:, 0]
+        f2c = msh.topology.connectivity(tdim - 1, tdim)
+        owner = np.array([f2c.links(f)[0] for f in facets], dtype=np.int32)
+        centroid = xg[mesh.entities_to_geometry(msh, tdim, owner)].mean(axis=1)
+        out, dist = pts.copy(), np.empty(len(pts))
+        for i, p in enumerate(pts):
+            s = np.clip(((p - a) * ab).sum(axis=1) / (ab * ab).sum(axis=1), 0.0, 1.0)
+            foot = a + s[:, None] * ab
+            d = np.linalg.norm(foot - p, axis=1)
+            j = int(np.argmin(d))
+            out[i] = foot[j] + 1e-9 * (centroid[j] - foot[j])
+            dist[i] = d[j]
+        return out, dist
 
     def __call__(self, x: FloatArray, nodal: FloatArray) -> FloatArray:
         from dolfinx import fem
@@ -98,12 +157,57 @@ class PointEvaluator:
         if self._u is None:
             self._u = fem.Function(self._V)
         self._u.x.array[:] = np.asarray(nodal, dtype=float)[self._local_to_global]
-        pts, cells, found = self._locate(x)
+        pts, cells, found, dist = self._locate(x)
         local = self._u.eval(pts, cells, tol=1e-13).reshape(-1) if found.size else np.zeros(0)
         comm = self._V.mesh.comm
-        parts = comm.allgather((found, local)) if comm.size > 1 else [(found, local)]
+        parts = comm.allgather((found, local, dist)) if comm.size > 1 else [(found, local, dist)]
         out = np.full(x.shape[1], np.nan)
-        for idx, vals in reversed(parts):  # the lowest rank writes last and wins
-            out[idx] = vals
+        best = np.full(x.shape[1], np.inf)
+        for idx, vals, d in parts:  # the nearest point wins; of equals, the lowest rank
+            better = d < best[idx]
+            out[idx[better]] = vals[better]
+            best[idx[better]] = d[better]
         return out
 
+
+def domain_mesh(comm: Any, domain: Any, resolution: int) -> tuple[Any, dict[str, npt.NDArray[np.int32]]]:
+    """The DOLFINx triangle mesh of a meshed domain (``domain.mesh(resolution)``, gmsh triangles) and the
+    local boundary facets of each of its parts.
+
+    Rank 0 passes the cells and points to ``dolfinx.mesh.create_mesh`` (the other ranks pass none and
+    receive their share from the partitioner). A part's facets are the exterior facets whose two
+    vertices, by their input indices (``geometry.input_global_indices``), are a segment of the part in
+    ``DomainMesh.facets`` / ``facet_parts``: no tolerance (a straight facet of a curved part has its
+    midpoint off the curve). Every rank builds the ``DomainMesh`` (gmsh is deterministic and cached).
+    """
+    import basix.ufl
+    import ufl
+    from dolfinx import mesh
+
+    dm = domain.mesh(int(resolution))
+    points = np.asarray(dm.points, dtype=float)
+    n = points.shape[1]
+    if comm.rank == 0:
+        cells = np.ascontiguousarray(dm.cells, dtype=np.int64)
+        x = np.ascontiguousarray(points.T)
+    else:
+        cells = np.zeros((0, 3), dtype=np.int64)
+        x = np.zeros((0, 2))
+    element = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", 1, shape=(2,)))
+    msh = mesh.create_mesh(comm, cells, element, x)
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    exterior = mesh.exterior_facet_indices(msh.topology)
+    original = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
+    nodes = np.sort(original[mesh.entities_to_geometry(msh, tdim - 1, exterior)], axis=1)
+    keys = nodes[:, 0] * n + nodes[:, 1]
+    pairs = np.sort(np.asarray(dm.facets, dtype=np.int64), axis=1)
+    segment_keys = pairs[:, 0] * n + pairs[:, 1]
+    part_of = dict(zip(segment_keys.tolist(), np.asarray(dm.facet_parts).tolist()))
+    found = np.array([part_of.get(k, -1) for k in keys.tolist()], dtype=np.int64)
+    short = comm.size == 1 and exterior.size != len(pairs)
+    if comm.allreduce(int(np.count_nonzero(found < 0))) or short:
+        raise ValueError(f"the boundary segments of the {type(domain).__name__} mesh are not the exterior facets "
+                         "of its triangles")
+    parts = {name: np.sort(exterior[found == i]).astype(np.int32) for i, name in enumerate(dm.parts)}
+    return msh, parts

@@ -67,6 +67,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from comparison.geometry import Annulus, Disk, GmshDomain
 from comparison.problem import Box, Convection, Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
@@ -76,7 +77,7 @@ from ..fem_common import CELL_CHOICES, CELLS, DATA_CHOICES, LagrangeFem, default
 from ..schedule import rannacher_steps, time_steps
 from . import forms
 from .data import CellMaterial, Datum
-from .mesh import DIAGONALS, PointEvaluator, structured_mesh
+from .mesh import DIAGONALS, PointEvaluator, domain_mesh, structured_mesh
 from .quadrature import FACET_CELLS, Samples, lagrange_samples, quadrature_samples
 
 FloatArray = npt.NDArray[np.float64]
@@ -228,7 +229,8 @@ class FemDolfinx(LagrangeFem):
     positive = ("dt", "linear_tol", "nonlinear_tol")
     description = "DOLFINx 0.11 Lagrange P1/P2 FEM, theta scheme, Newton (SNES) for k(T) and radiation, MPI"
     requires = ("dolfinx", "petsc4py", "mpi4py", "ufl")
-    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions"})
+    features = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capacity(x)", "regions",
+                          "domain:disk", "domain:annulus", "domain:polygon", "domain:gmshdomain"})
     parameters = {
         "degree": 1,
         "cell": "auto",
@@ -266,18 +268,29 @@ class FemDolfinx(LagrangeFem):
         return p
 
     def supports(self, problem: Problem) -> tuple[bool, str | None]:
-        """Any 1D-3D box problem with a fitting ``cell`` whose flux conditions are Neumann,
-        convection or radiation (a k(T) that UFL cannot act on is sampled at the quadrature points)."""
+        """Any 1D-3D box problem with a fitting ``cell``, or a problem on a meshed domain (``Disk``,
+        ``Annulus``, ``Polygon``, ``GmshDomain``: its gmsh triangles, :func:`.mesh.domain_mesh`), whose flux
+        conditions are Neumann, convection or radiation (a k(T) that UFL cannot act on is sampled at
+        the quadrature points)."""
         ok, reason = super().supports(problem)
         if not ok:
             return ok, reason
-        if not isinstance(problem.domain, Box):
-            return False, f"fem-dolfinx meshes boxes only, not a {type(problem.domain).__name__}"
         for side in problem.domain.sides:
             for cond in problem.flux_conditions(side):
                 if type(cond) not in forms.FLUX_FIELDS:
                     return False, f"the flux condition {type(cond).__name__} on {side!r} has no UFL form here"
         return True, None
+
+    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
+        """degree + 1 in L2 and at the nodes on boxes and polygons (straight edges are exact). 2 for P2 on
+        a ``Disk``, an ``Annulus`` and a ``GmshDomain``: the triangles are straight-sided, and on a curved
+        part the geometry error of the chords, :math:`O(h^2)` in L2, limits the order to 2 (``fem-skfem``
+        keeps 3 on circles with its isoparametric P2 mesh; a gmsh model with straight edges only does
+        better than claimed)."""
+        degree = int(self.given(params)["degree"])
+        if degree == 2 and isinstance(problem.domain, (Disk, Annulus, GmshDomain)):
+            return 2.0
+        return float(degree + 1)
 
     # -- setup ---------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
@@ -291,7 +304,12 @@ class FemDolfinx(LagrangeFem):
         self.lu_package = package if package != "auto" else ("petsc" if self.comm.size == 1 else "mumps")
         if self.lu_package == "petsc" and self.comm.size > 1:
             raise ParameterError(f"{self.name}: lu_package='petsc' is serial; use 'mumps' or 'superlu_dist' with MPI")
-        self.msh = structured_mesh(self.comm, problem.domain, int(resolution), self.cell, p["diagonal"])
+        #: the facets of each boundary part on a meshed domain (None on a box: located by ``side_mask``)
+        self.part_facets: dict[str, npt.NDArray[np.int32]] | None = None
+        if isinstance(problem.domain, Box):
+            self.msh = structured_mesh(self.comm, problem.domain, int(resolution), self.cell, p["diagonal"])
+        else:
+            self.msh, self.part_facets = domain_mesh(self.comm, problem.domain, int(resolution))
         self.V = fem.functionspace(self.msh, ("Lagrange", p["degree"]))
         imap = self.V.dofmap.index_map
         self.n_owned, self.n_dofs = imap.size_local, imap.size_global
@@ -322,10 +340,13 @@ class FemDolfinx(LagrangeFem):
         msh, domain = self.msh, self.problem.domain
         fdim = msh.topology.dim - 1
         msh.topology.create_connectivity(fdim, msh.topology.dim)
-        self.side_facets = {
-            s: mesh.locate_entities_boundary(msh, fdim, lambda x, s=s: domain.side_mask(s, x[: domain.dim]))
-            for s in domain.sides
-        }
+        if self.part_facets is not None:
+            self.side_facets = dict(self.part_facets)
+        else:
+            self.side_facets = {
+                s: mesh.locate_entities_boundary(msh, fdim, lambda x, s=s: domain.side_mask(s, x[: domain.dim]))
+                for s in domain.sides
+            }
         self.side_ids = {s: i + 1 for i, s in enumerate(domain.sides)}
         facets = np.concatenate([self.side_facets[s] for s in domain.sides]).astype(np.int32)
         tags = np.concatenate([np.full(self.side_facets[s].size, self.side_ids[s], np.int32) for s in domain.sides])

@@ -1,0 +1,124 @@
+"""fem-dolfinx on the meshed domains (issue 11): disks, annuli, polygons and gmsh models, on the
+gmsh triangles of ``domain.mesh(N)`` (``methods.fem_dolfinx.mesh.domain_mesh``), with the boundary
+parts matched to mesh facets by their vertex pairs.
+
+L2 norms are taken on the straight triangles of the ``DomainMesh`` by a rule of degree 10, with the
+Solution's interpolator (DOLFINx point evaluation). Agreement with fem-skfem is checked on the same
+``DomainMesh`` with the same quadrature degree, dt and theta: the same discrete system.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+import pytest
+from support import Run
+from support import run as run_solver
+
+from comparison import Problem, get_problem
+from comparison.geometry import Disk, Polygon
+from comparison.metrics import observed_order
+from comparison.mms import manufactured
+
+pytest.importorskip("dolfinx_solver")
+pytest.importorskip("gmsh")
+skfem = pytest.importorskip("skfem")
+basix = pytest.importorskip("basix")
+
+from methods.fem_dolfinx import FemDolfinx  # noqa: E402
+from methods.fem_skfem import FemSkfem  # noqa: E402
+
+run = partial(run_solver, FemDolfinx)
+RESOLUTIONS = (9, 17, 33)
+#: slack on an observed order: gmsh's unstructured meshes at 9-33 points per edge do not halve h exactly
+SLACK = 0.25
+L_SHAPE = Polygon([(0, 0), (1, 0), (1, 0.5), (0.5, 0.5), (0.5, 1), (0, 1)])
+SMOOTH_T = "(1 + t) * (sin(2*x + 0.3) * cos(1.5*y) + x*y)"
+
+
+def l_shape_problem() -> Problem:
+    kinds = {f"edge{i}": k for i, k in enumerate(("dirichlet", "neumann", ("convection", {"h": 2.0}),
+                                                  "neumann", "dirichlet", "dirichlet"))}
+    return manufactured(SMOOTH_T, L_SHAPE, kinds, name="lshape-smooth", output_times=(0.1,))
+
+
+def l2_error(r: Run, problem: Problem, n: int, t: float) -> float:
+    """The L2 norm of u_h - T over the straight triangles of ``domain.mesh(n)`` by a rule of degree 10."""
+    dm = problem.domain.mesh(n)
+    X, w = basix.make_quadrature(basix.CellType.triangle, 10)
+    p = np.asarray(dm.points)[:, np.asarray(dm.cells)]  # (2, m, 3)
+    e1, e2 = p[:, :, 1] - p[:, :, 0], p[:, :, 2] - p[:, :, 0]
+    x = p[:, :, :1] + e1[:, :, None] * X[:, 0] + e2[:, :, None] * X[:, 1]  # (2, m, q)
+    jac = np.abs(e1[0] * e2[1] - e1[1] * e2[0])
+    pts = x.reshape(2, -1)
+    uh = r.solution.evaluate(pts, t).reshape(x.shape[1:])
+    u = problem.exact(pts, t).reshape(x.shape[1:])
+    return float(np.sqrt(np.sum((uh - u) ** 2 * w * jac[:, None])))
+
+
+def orders(problem: Problem, degree: int = 1, **params) -> tuple[float, list[float]]:
+    errors = [l2_error(run(problem, n, degree=degree, **params), problem, n, problem.t_end) for n in RESOLUTIONS]
+    return observed_order([problem.domain.spacing(n) for n in RESOLUTIONS], errors).alpha, errors
+
+
+def test_domain_features_cells_parts_and_expected_orders():
+    assert FemDolfinx.features >= {"domain:disk", "domain:annulus", "domain:polygon", "domain:gmshdomain"}
+    disk, ring = get_problem("disk-2d"), get_problem("annulus-2d")
+    assert FemDolfinx().supports(disk) == (True, None)
+    assert FemDolfinx(cell="quadrilateral").supports(disk) == (
+        False, "cell 'quadrilateral' does not fit a Disk mesh (use one of triangle)")
+    assert FemDolfinx().expected_order(disk, {"degree": 2}) == 2.0  # straight P2 triangles on a circle
+    assert FemDolfinx().expected_order(l_shape_problem(), {"degree": 2}) == 3.0
+    r = run(ring, 9)
+    s, dm = r.solver, ring.domain.mesh(9)
+    assert s.cell == "triangle" and r.solution.counters["cells"] == len(dm.cells)
+    for i, part in enumerate(dm.parts):  # every segment of a part is one facet tagged with it
+        assert s.side_facets[part].size == np.count_nonzero(dm.facet_parts == i)
+        x = s.x_local[:, s._side_dofs(part)]
+        np.testing.assert_allclose(np.hypot(*x), {"inner": ring.domain.inner, "outer": ring.domain.outer}[part])
+
+
+def test_probes_between_a_chord_and_its_arc_and_outside_the_domain():
+    p = get_problem("disk-2d")
+    r = run(p, 9)
+    c, R = np.asarray(p.domain.center), p.domain.radius
+    angles = np.linspace(0.0, 2 * np.pi, 50, endpoint=False)
+    rim = c[:, None] + (R - 1e-12) * np.array([np.cos(angles), np.sin(angles)])  # mostly outside every cell
+    v = r.solution.evaluate(rim, p.t_end)
+    assert np.isfinite(v).all()
+    assert np.abs(v - p.exact(rim, p.t_end)).max() < 0.05
+    with pytest.raises(ValueError, match="outside the domain"):
+        r.solution.evaluate(c[:, None] + [[2 * R], [0.0]], p.t_end)
+
+
+def test_disk_2d_p1_converges_at_order_2():
+    p = get_problem("disk-2d")
+    alpha, errors = orders(p, theta=0.5, dt=p.t_end / 100)
+    assert alpha >= 2.0 - SLACK, (alpha, errors)
+    assert errors[-1] < 2e-3
+
+
+def test_annulus_2d_p1_converges_at_order_2():
+    p = get_problem("annulus-2d")
+    alpha, errors = orders(p, dt=p.t_end / 20)
+    assert alpha >= 2.0 - SLACK, (alpha, errors)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_manufactured_l_shape_with_dirichlet_neumann_and_convection_parts(degree):
+    alpha, errors = orders(l_shape_problem(), degree)
+    assert alpha >= degree + 1 - SLACK, (alpha, errors)
+
+
+@pytest.mark.parametrize("make, n", [(lambda: get_problem("disk-2d"), 17), (l_shape_problem, 17),
+                                     (lambda: manufactured(SMOOTH_T, Disk((0.2, 0.1), 0.8), {"boundary": "neumann"},
+                                                           output_times=(0.05, 0.1)), 9)],
+                         ids=["disk-2d", "l-shape", "neumann-disk"])
+def test_agrees_with_fem_skfem_p1_on_the_same_domain_mesh(make, n):
+    p = make()
+    params = dict(theta=0.5, dt=p.t_end / 10, quadrature_degree=4)
+    a, b = run(p, n, **params).solution, run_solver(FemSkfem, p, n, **params).solution
+    assert a.values.shape == b.values.shape
+    for k, t in enumerate(p.output_times):
+        np.testing.assert_allclose(a.evaluate(b.points, t), b.values[k], rtol=0, atol=1e-10)
