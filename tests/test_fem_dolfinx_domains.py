@@ -16,8 +16,8 @@ import pytest
 from support import Run
 from support import run as run_solver
 
-from comparison import Problem, get_problem
-from comparison.geometry import Disk, Polygon
+from comparison import Dirichlet, Material, Problem, get_problem
+from comparison.geometry import Disk, GmshDomain, Polygon
 from comparison.metrics import observed_order
 from comparison.mms import manufactured
 
@@ -43,6 +43,45 @@ def l_shape_problem() -> Problem:
     return manufactured(SMOOTH_T, L_SHAPE, kinds, name="lshape-smooth", output_times=(0.1,))
 
 
+def NEUMANN_DISK() -> Problem:  # noqa: N802
+    return manufactured(SMOOTH_T, Disk((0.2, 0.1), 0.8), {"boundary": "neumann"}, output_times=(0.05, 0.1))
+
+
+TWO = """
+Point(1) = {0, 0, 0}; Point(2) = {1, 0, 0}; Point(3) = {2, 0, 0};
+Point(4) = {2, 1, 0}; Point(5) = {1, 1, 0}; Point(6) = {0, 1, 0};
+Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 5}; Line(5) = {5, 6}; Line(6) = {6, 1};
+Line(7) = {2, 5};
+Curve Loop(1) = {1, 7, 5, 6}; Plane Surface(1) = {1};
+Curve Loop(2) = {2, 3, 4, -7}; Plane Surface(2) = {2};
+Physical Surface("left") = {1};
+Physical Surface("right") = {2};
+Physical Curve("west") = {6};
+Physical Curve("east") = {3};
+Physical Curve("walls") = {1, 2, 4, 5};
+"""
+
+
+K1, K2, C1, C2 = 1.0, 4.0, 1.0, 2.5
+
+
+def piecewise_T(x: np.ndarray, t: float) -> np.ndarray:  # noqa: N802
+    """Slopes 4 and 1, so that K1 * 4 = K2 * 1: temperature and flux continuous at x = 1; plus t."""
+    x0 = np.asarray(x)[0]
+    return np.where(x0 <= 1.0, 4.0 * x0, 4.0 + (x0 - 1.0)) + t
+
+
+@pytest.fixture(scope="module")
+def two_regions(tmp_path_factory) -> Problem:
+    geo = tmp_path_factory.mktemp("geo") / "two.geo"
+    geo.write_text(TWO)
+    source = lambda x, t: np.where(np.asarray(x)[0] < 1.0, C1, C2)  # noqa: E731
+    return Problem("two-regions", GmshDomain(geo), Material(K1, C1),
+                   {"west": Dirichlet(piecewise_T), "east": Dirichlet(piecewise_T)}, piecewise_T, (0.05, 0.1),
+                   source=source, exact=piecewise_T, probes={"interface": (1.0, 0.5)},
+                   regions={"right": Material(K2, C2)})
+
+
 def l2_error(r: Run, problem: Problem, n: int, t: float) -> float:
     """The L2 norm of u_h - T over the straight triangles of ``domain.mesh(n)`` by a rule of degree 10."""
     dm = problem.domain.mesh(n)
@@ -62,26 +101,32 @@ def orders(problem: Problem, degree: int = 1, **params) -> tuple[float, list[flo
     return observed_order([problem.domain.spacing(n) for n in RESOLUTIONS], errors).alpha, errors
 
 
-def test_domain_features_cells_parts_and_expected_orders():
+def test_domain_features_cells_parts_and_expected_orders(two_regions):
     assert FemDolfinx.features >= {"domain:disk", "domain:annulus", "domain:polygon", "domain:gmshdomain"}
     disk, ring = get_problem("disk-2d"), get_problem("annulus-2d")
     assert FemDolfinx().supports(disk) == (True, None)
     assert FemDolfinx(cell="quadrilateral").supports(disk) == (
         False, "cell 'quadrilateral' does not fit a Disk mesh (use one of triangle)")
-    assert FemDolfinx().expected_order(disk, {"degree": 2}) == 2.0  # straight P2 triangles on a circle
+    assert FemDolfinx().expected_order(disk, {"degree": 2}) == 3.0  # isoparametric on the circle
+    assert FemDolfinx().expected_order(two_regions, {"degree": 2}) == 2.0  # straight P2 triangles
     assert FemDolfinx().expected_order(l_shape_problem(), {"degree": 2}) == 3.0
     r = run(ring, 9)
     s, dm = r.solver, ring.domain.mesh(9)
     assert s.cell == "triangle" and r.solution.counters["cells"] == len(dm.cells)
     for i, part in enumerate(dm.parts):  # every segment of a part is one facet tagged with it
         assert s.side_facets[part].size == np.count_nonzero(dm.facet_parts == i)
-        x = s.x_local[:, s._side_dofs(part)]
-        np.testing.assert_allclose(np.hypot(*x), {"inner": ring.domain.inner, "outer": ring.domain.outer}[part])
+        for degree in (1, 2):  # the P2 midpoints projected onto the circles: r = R to round-off
+            s = run(ring, 9, degree=degree).solver
+            x = s.x_local[:, s._side_dofs(part)]
+            radius = {"inner": ring.domain.inner, "outer": ring.domain.outer}[part]
+            np.testing.assert_allclose(np.hypot(*x), radius, rtol=1e-14)
+            assert s.msh.geometry.cmaps[0].degree == degree
 
 
-def test_probes_between_a_chord_and_its_arc_and_outside_the_domain():
+@pytest.mark.parametrize("degree", [1, 2])
+def test_probes_between_a_chord_and_its_arc_and_outside_the_domain(degree):
     p = get_problem("disk-2d")
-    r = run(p, 9)
+    r = run(p, 9, degree=degree)
     c, R = np.asarray(p.domain.center), p.domain.radius
     angles = np.linspace(0.0, 2 * np.pi, 50, endpoint=False)
     rim = c[:, None] + (R - 1e-12) * np.array([np.cos(angles), np.sin(angles)])  # mostly outside every cell
@@ -111,13 +156,29 @@ def test_manufactured_l_shape_with_dirichlet_neumann_and_convection_parts(degree
     assert alpha >= degree + 1 - SLACK, (alpha, errors)
 
 
+@pytest.mark.parametrize("degree", [1, 2])
+def test_manufactured_disk_with_a_neumann_rim_converges_at_degree_plus_one(degree):
+    alpha, errors = orders(NEUMANN_DISK(), degree)  # P2 isoparametric keeps order 3
+    assert alpha >= degree + 1 - SLACK, (alpha, errors)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_two_regions_of_a_gmsh_model_reproduce_the_piecewise_linear_solution(two_regions, degree):
+    r = run(two_regions, 9, degree=degree, dt=0.025)
+    # T is in the FE space (the mesh follows the interface) and linear in t: exact to round-off
+    assert r.max_error < 1e-10
+    x = np.array([[0.5, 1.0, 1.5, 2.0], [0.3, 0.5, 0.7, 0.2]])
+    np.testing.assert_allclose(r.solution.evaluate(x, 0.1), piecewise_T(x, 0.1), atol=1e-10)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
 @pytest.mark.parametrize("make, n", [(lambda: get_problem("disk-2d"), 17), (l_shape_problem, 17),
-                                     (lambda: manufactured(SMOOTH_T, Disk((0.2, 0.1), 0.8), {"boundary": "neumann"},
-                                                           output_times=(0.05, 0.1)), 9)],
-                         ids=["disk-2d", "l-shape", "neumann-disk"])
-def test_agrees_with_fem_skfem_p1_on_the_same_domain_mesh(make, n):
+                                     (lambda: get_problem("annulus-2d"), 9), (NEUMANN_DISK, 9)],
+                         ids=["disk-2d", "l-shape", "annulus-2d", "neumann-disk"])
+def test_agrees_with_fem_skfem_on_the_same_domain_mesh(make, n, degree):
+    # P1: the same straight triangles; P2: the same isoparametric geometry on the circles
     p = make()
-    params = dict(theta=0.5, dt=p.t_end / 10, quadrature_degree=4)
+    params = dict(degree=degree, theta=0.5, dt=p.t_end / 10, quadrature_degree=4)
     a, b = run(p, n, **params).solution, run_solver(FemSkfem, p, n, **params).solution
     assert a.values.shape == b.values.shape
     for k, t in enumerate(p.output_times):

@@ -5,7 +5,8 @@
 * :mod:`.forms` -- the UFL forms term by term (mass, conduction, the flux of each condition);
 * :mod:`.quadrature` -- scikit-fem's quadrature rules and the quadrature spaces that hold the data;
 * :mod:`.data` -- the problem's fields as UFL coefficients at two time levels, materials at quadrature points;
-* :mod:`.mesh` -- the structured meshes of a box and point evaluation on a distributed mesh;
+* :mod:`.mesh` -- the structured meshes of a box, the meshes of the meshed domains (P2: isoparametric on
+  circles) and point evaluation on a distributed mesh;
 * :mod:`.bdf` -- variable-step BDF on graded steps (:class:`GradedBdf`), for the reference;
 * :mod:`.grid` -- Lagrange fields on a structured node grid, with numpy only;
 * :mod:`.reference` -- the reference ``"dolfinx"`` (:func:`dolfinx_reference`, a

@@ -170,7 +170,7 @@ class PointEvaluator:
         return out
 
 
-def domain_mesh(comm: Any, domain: Any, resolution: int) -> tuple[Any, dict[str, npt.NDArray[np.int32]]]:
+def domain_mesh(comm: Any, domain: Any, resolution: int, degree: int = 1) -> tuple[Any, dict[str, npt.NDArray[np.int32]]]:
     """The DOLFINx triangle mesh of a meshed domain (``domain.mesh(resolution)``, gmsh triangles) and the
     local boundary facets of each of its parts.
 
@@ -179,6 +179,10 @@ def domain_mesh(comm: Any, domain: Any, resolution: int) -> tuple[Any, dict[str,
     vertices, by their input indices (``geometry.input_global_indices``), are a segment of the part in
     ``DomainMesh.facets`` / ``facet_parts``: no tolerance (a straight facet of a curved part has its
     midpoint off the curve). Every rank builds the ``DomainMesh`` (gmsh is deterministic and cached).
+
+    ``degree=2`` on a ``Disk`` or an ``Annulus``: the isoparametric mesh, a quadratic coordinate element
+    whose edge midpoints on a circle are projected onto it (the geometry of ``fem-skfem``'s
+    ``isoparametric_mesh``), so that P2 keeps its order 3 there. Otherwise straight triangles.
     """
     import basix.ufl
     import ufl
@@ -187,21 +191,22 @@ def domain_mesh(comm: Any, domain: Any, resolution: int) -> tuple[Any, dict[str,
     dm = domain.mesh(int(resolution))
     points = np.asarray(dm.points, dtype=float)
     n = points.shape[1]
-    if comm.rank == 0:
-        cells = np.ascontiguousarray(dm.cells, dtype=np.int64)
-        x = np.ascontiguousarray(points.T)
-    else:
-        cells = np.zeros((0, 3), dtype=np.int64)
-        x = np.zeros((0, 2))
-    element = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", 1, shape=(2,)))
+    cells = np.ascontiguousarray(dm.cells, dtype=np.int64)
+    pairs = np.sort(np.asarray(dm.facets, dtype=np.int64), axis=1)
+    geometry_degree = 2 if degree == 2 and _circles(domain) else 1
+    if geometry_degree == 2:
+        cells, points = _quadratic_cells(domain, cells, points, pairs, np.asarray(dm.facet_parts), dm.parts)
+    x = np.ascontiguousarray(points.T)
+    if comm.rank != 0:
+        cells, x = cells[:0], x[:0]
+    element = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", geometry_degree, shape=(2,)))
     msh = mesh.create_mesh(comm, cells, element, x)
     tdim = msh.topology.dim
     msh.topology.create_connectivity(tdim - 1, tdim)
     exterior = mesh.exterior_facet_indices(msh.topology)
     original = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
-    nodes = np.sort(original[mesh.entities_to_geometry(msh, tdim - 1, exterior)], axis=1)
+    nodes = np.sort(original[mesh.entities_to_geometry(msh, tdim - 1, exterior)], axis=1)[:, :2]  # vertices: < n
     keys = nodes[:, 0] * n + nodes[:, 1]
-    pairs = np.sort(np.asarray(dm.facets, dtype=np.int64), axis=1)
     segment_keys = pairs[:, 0] * n + pairs[:, 1]
     part_of = dict(zip(segment_keys.tolist(), np.asarray(dm.facet_parts).tolist()))
     found = np.array([part_of.get(k, -1) for k in keys.tolist()], dtype=np.int64)
@@ -211,3 +216,34 @@ def domain_mesh(comm: Any, domain: Any, resolution: int) -> tuple[Any, dict[str,
                          "of its triangles")
     parts = {name: np.sort(exterior[found == i]).astype(np.int32) for i, name in enumerate(dm.parts)}
     return msh, parts
+
+
+def _circles(domain: Any) -> bool:
+    from comparison.geometry import Annulus, Disk
+
+    return isinstance(domain, (Disk, Annulus))
+
+
+def _quadratic_cells(
+    domain: Any, cells: npt.NDArray[np.int64], points: FloatArray, pairs: npt.NDArray[np.int64],
+    facet_parts: npt.NDArray[np.int64], parts: tuple[str, ...],
+) -> tuple[npt.NDArray[np.int64], FloatArray]:
+    """The 6-node cells (DOLFINx order: vertices, then the midpoints of the edges opposite vertices 0, 1, 2)
+    and the points (the vertices, then the edge midpoints numbered from ``n`` on), with the midpoints of
+    the segments of each circle projected onto it."""
+    from comparison.geometry import Annulus
+
+    n = points.shape[1]
+    edges = np.sort(np.stack([cells[:, [1, 2]], cells[:, [0, 2]], cells[:, [0, 1]]], axis=1), axis=2)  # (m, 3, 2)
+    unique, inverse = np.unique(edges.reshape(-1, 2), axis=0, return_inverse=True)
+    mid = 0.5 * (points[:, unique[:, 0]] + points[:, unique[:, 1]])
+    index = {k: i for i, k in enumerate((unique[:, 0] * n + unique[:, 1]).tolist())}
+    c = np.asarray(domain.center, dtype=float)[:, None]
+    for i, part in enumerate(parts):
+        radius = (domain.inner if part == "inner" else domain.outer) if isinstance(domain, Annulus) else domain.radius
+        on = pairs[facet_parts == i]
+        j = np.array([index[k] for k in (on[:, 0] * n + on[:, 1]).tolist()], dtype=np.int64)
+        d = mid[:, j] - c
+        mid[:, j] = c + radius * d / np.hypot(d[0], d[1])
+    six = np.concatenate([cells, n + inverse.reshape(-1, 3)], axis=1)
+    return np.ascontiguousarray(six, dtype=np.int64), np.concatenate([points, mid], axis=1)

@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from comparison.geometry import Annulus, Disk, GmshDomain
+from comparison.geometry import GmshDomain
 from comparison.problem import Box, Convection, Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
@@ -282,13 +282,13 @@ class FemDolfinx(LagrangeFem):
         return True, None
 
     def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
-        """degree + 1 in L2 and at the nodes on boxes and polygons (straight edges are exact). 2 for P2 on
-        a ``Disk``, an ``Annulus`` and a ``GmshDomain``: the triangles are straight-sided, and on a curved
-        part the geometry error of the chords, :math:`O(h^2)` in L2, limits the order to 2 (``fem-skfem``
-        keeps 3 on circles with its isoparametric P2 mesh; a gmsh model with straight edges only does
-        better than claimed)."""
+        """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
+        isoparametric P2 mesh (quadratic geometry, midpoints on the circles: :func:`.mesh.domain_mesh`),
+        on disks and annuli. 2 for P2 on a ``GmshDomain``: it stays on straight-sided triangles (its
+        curves are known only through the mesh), and on a curved part the geometry error of the chords,
+        :math:`O(h^2)` in L2, limits the order to 2 (a model with straight edges only does better)."""
         degree = int(self.given(params)["degree"])
-        if degree == 2 and isinstance(problem.domain, (Disk, Annulus, GmshDomain)):
+        if degree == 2 and isinstance(problem.domain, GmshDomain):
             return 2.0
         return float(degree + 1)
 
@@ -309,7 +309,7 @@ class FemDolfinx(LagrangeFem):
         if isinstance(problem.domain, Box):
             self.msh = structured_mesh(self.comm, problem.domain, int(resolution), self.cell, p["diagonal"])
         else:
-            self.msh, self.part_facets = domain_mesh(self.comm, problem.domain, int(resolution))
+            self.msh, self.part_facets = domain_mesh(self.comm, problem.domain, int(resolution), p["degree"])
         self.V = fem.functionspace(self.msh, ("Lagrange", p["degree"]))
         imap = self.V.dofmap.index_map
         self.n_owned, self.n_dofs = imap.size_local, imap.size_global
