@@ -58,3 +58,63 @@ def test_a_bad_problem_table_is_one_line_and_exit_2(tmp_path, capsys, table, nee
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+DEFAULTS_STUDY = """
+name = "defaults"
+solvers = ["fem-skfem", "fem-dolfinx"]
+
+[[problem]]
+name = "two-convective-sides"
+T = "exp(-t) * sin(x + 0.3) * cos(y / 2) + 2"
+domain = { box = [[0, 0], [2, 1]] }
+output_times = [0.05]
+[problem.boundary]
+left = { kind = "convection", h = 2.0 }
+right = { kind = "convection", h = 5.0 }
+bottom = "dirichlet"
+top = "neumann"
+
+[[problem]]
+name = "radiating"
+T = "300 + 20 * exp(-t) * cos(x) * cos(y)"
+domain = { box = [[0, 0], [1, 1]] }
+output_times = [0.05]
+[problem.boundary]
+left = "dirichlet"
+right = { kind = "radiation", emissivity = 0.5, ambient = 280.0 }
+bottom = "dirichlet"
+top = "dirichlet"
+
+[[problem]]
+name = "disk"
+T = "exp(-t) * (1 + x**2 + x*y)"
+domain = { disk = { center = [0, 0], radius = 1.0 } }
+boundary = { boundary = { kind = "convection", h = 3.0 } }
+k = "1 + y/4"
+output_times = [0.05]
+
+[[group]]
+problem = "two-convective-sides"
+resolutions = [9, 17]
+[[group]]
+problem = "radiating"
+resolutions = [9, 17]
+[[group]]
+problem = "disk"
+resolutions = [9, 17]
+"""
+
+
+def test_convection_radiation_and_a_disk_through_the_command_line_with_default_settings(tmp_path):
+    study = tmp_path / "defaults.toml"
+    study.write_text(DEFAULTS_STUDY)
+    out = tmp_path / "out"
+    assert main(["run-all", "--study", str(study), "--out", str(out), "--no-progress"]) == 0
+    runs = pd.read_csv(out / "runs.csv")
+    assert (runs["status"] == "ok").all(), runs[["problem", "solver", "status", "message"]].to_string()
+    for (problem, solver), g in runs.groupby(["problem", "solver"]):
+        g = g.set_index("resolution")
+        scale = 20.0 if problem == "radiating" else 1.0  # the size of the solution's variation
+        assert g.loc[17, "l2_error"] < 1e-3 * scale, (problem, solver)  # P1 at h = 1/16, dt = "auto": measured 8e-6 to 4e-4
+        assert g.loc[9, "l2_error"] / g.loc[17, "l2_error"] > 2.5, (problem, solver)  # about 4 for second order
