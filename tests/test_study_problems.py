@@ -94,8 +94,20 @@ boundary = { boundary = { kind = "convection", h = 3.0 } }
 k = "1 + y/4"
 output_times = [0.05]
 
+[[problem]]
+name = "steel-si"
+T = "293 + 280 * exp(-t / 200) * cos(20 * x)"
+domain = { box = [[0], [0.05]] }
+k = 45
+heat_capacity = 3.6e6
+output_times = [10.0, 60.0]
+boundary = { left = "neumann", right = { kind = "convection", h = 500.0 } }
+
 [[group]]
 problem = "two-convective-sides"
+resolutions = [9, 17]
+[[group]]
+problem = "steel-si"
 resolutions = [9, 17]
 [[group]]
 problem = "radiating"
@@ -106,7 +118,7 @@ resolutions = [9, 17]
 """
 
 
-def test_convection_radiation_and_a_disk_through_the_command_line_with_default_settings(tmp_path):
+def test_convection_radiation_a_disk_and_si_units_through_the_command_line_with_default_settings(tmp_path):
     study = tmp_path / "defaults.toml"
     study.write_text(DEFAULTS_STUDY)
     out = tmp_path / "out"
@@ -115,6 +127,9 @@ def test_convection_radiation_and_a_disk_through_the_command_line_with_default_s
     assert (runs["status"] == "ok").all(), runs[["problem", "solver", "status", "message"]].to_string()
     for (problem, solver), g in runs.groupby(["problem", "solver"]):
         g = g.set_index("resolution")
-        scale = 20.0 if problem == "radiating" else 1.0  # the size of the solution's variation
+        scale = {"radiating": 20.0, "steel-si": 280.0}.get(problem, 1.0)  # the size of the solution's variation
         assert g.loc[17, "l2_error"] < 1e-3 * scale, (problem, solver)  # P1 at h = 1/16, dt = "auto": measured 8e-6 to 4e-4
+        if problem == "steel-si":  # both N take dt = t_end/100 = 0.6 s: backward Euler's time error, 0.07 K, is measured
+            assert g.loc[9, "steps"] == g.loc[17, "steps"] == 101
+            continue
         assert g.loc[9, "l2_error"] / g.loc[17, "l2_error"] > 2.5, (problem, solver)  # about 4 for second order
