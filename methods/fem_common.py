@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
+from comparison.geometry import GmshDomain
 from comparison.problem import Box, Problem
 from comparison.solver import ParameterError, Solver
 from comparison.timestep import implicit_step
@@ -85,8 +86,15 @@ class LagrangeFem(Solver):
         return True, None
 
     def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
-        """degree + 1 in L2 and at the nodes."""
-        return float(self.given(params)["degree"] + 1)
+        """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
+        isoparametric P2 meshes of both back ends (quadratic geometry, midpoints on the circles), on disks
+        and annuli. 2 for P2 on a ``GmshDomain``: it stays on straight-sided triangles (its curves are
+        known only through the mesh), and on a curved part the geometry error of the chords,
+        :math:`O(h^2)` in L2, limits the order to 2 (a model with straight edges only does better)."""
+        degree = int(self.given(params)["degree"])
+        if degree == 2 and isinstance(problem.domain, GmshDomain):
+            return 2.0
+        return float(degree + 1)
 
     def begin_setup(self, problem: Problem, resolution: int, params: Mapping[str, Any]) -> dict[str, Any]:
         """Resolve and keep the parameters, refuse what :meth:`supports` refuses; returns the parameters."""

@@ -76,7 +76,6 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from comparison.geometry import GmshDomain
 from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field
 from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
@@ -576,17 +575,6 @@ class FemSkfem(LagrangeFem):
                 raise ParameterError(f"{cls.name}: quadrature_degree={q:g} must be an integer of at least 2 (or None)")
             p["quadrature_degree"] = int(q)
         return p
-
-    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
-        """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
-        isoparametric P2 mesh (:func:`isoparametric_mesh`), on disks and annuli. 2 for P2 on a
-        ``GmshDomain``: it stays on straight-sided triangles (its curves are known only through the
-        mesh), and on a curved part the geometry error of the chords, :math:`O(h^2)` in L2, limits the
-        order to 2 (a model with straight edges only does better than claimed)."""
-        degree = int(self.given(params)["degree"])
-        if degree == 2 and isinstance(problem.domain, GmshDomain):
-            return 2.0
-        return float(degree + 1)
 
     # -- setup -------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:

@@ -67,7 +67,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from comparison.geometry import GmshDomain
 from comparison.problem import Box, Convection, Dirichlet, FluxCondition, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
@@ -280,17 +279,6 @@ class FemDolfinx(LagrangeFem):
                 if type(cond) not in forms.FLUX_FIELDS:
                     return False, f"the flux condition {type(cond).__name__} on {side!r} has no UFL form here"
         return True, None
-
-    def expected_order(self, problem: Problem, params: Mapping[str, Any] | None = None) -> float | None:
-        """degree + 1 in L2 and at the nodes: on boxes, polygons (straight edges are exact) and, with the
-        isoparametric P2 mesh (quadratic geometry, midpoints on the circles: :func:`.mesh.domain_mesh`),
-        on disks and annuli. 2 for P2 on a ``GmshDomain``: it stays on straight-sided triangles (its
-        curves are known only through the mesh), and on a curved part the geometry error of the chords,
-        :math:`O(h^2)` in L2, limits the order to 2 (a model with straight edges only does better)."""
-        degree = int(self.given(params)["degree"])
-        if degree == 2 and isinstance(problem.domain, GmshDomain):
-            return 2.0
-        return float(degree + 1)
 
     # -- setup ---------------------------------------------------------------------------
     def setup(self, problem: Problem, resolution: int, **params: Any) -> None:
