@@ -113,3 +113,42 @@ def convergence(
         errors = [float(np.median([measure(run(solver, problem, n, seed=s, **params)) for s in seeds]))
                   for n in resolutions]
     return observed_order(h, errors), errors
+
+
+# -- a gmsh model with two regions: the FEM back ends' check on physical groups --------------------
+TWO_REGIONS_GEO = """
+Point(1) = {0, 0, 0}; Point(2) = {1, 0, 0}; Point(3) = {2, 0, 0};
+Point(4) = {2, 1, 0}; Point(5) = {1, 1, 0}; Point(6) = {0, 1, 0};
+Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 5}; Line(5) = {5, 6}; Line(6) = {6, 1};
+Line(7) = {2, 5};
+Curve Loop(1) = {1, 7, 5, 6}; Plane Surface(1) = {1};
+Curve Loop(2) = {2, 3, 4, -7}; Plane Surface(2) = {2};
+Physical Surface("left") = {1};
+Physical Surface("right") = {2};
+Physical Curve("west") = {6};
+Physical Curve("east") = {3};
+Physical Curve("walls") = {1, 2, 4, 5};
+"""
+#: Conductivities and heat capacities of the left and right regions.
+K1, K2, C1, C2 = 1.0, 4.0, 1.0, 2.5
+
+
+def piecewise_T(x: np.ndarray, t: float) -> np.ndarray:  # noqa: N802
+    """Slopes 4 and 1, so that K1 * 4 = K2 * 1: temperature and flux continuous at x = 1; plus t."""
+    x0 = np.asarray(x)[0]
+    return np.where(x0 <= 1.0, 4.0 * x0, 4.0 + (x0 - 1.0)) + t
+
+
+def two_regions_problem(folder: Any) -> Problem:
+    """The model of :data:`TWO_REGIONS_GEO` (written into ``folder``) with :func:`piecewise_T` exact:
+    T_t = 1 takes the source rho c (piecewise, the interface on element edges), k T'' = 0 in each region."""
+    from comparison import Dirichlet, Material
+    from comparison.geometry import GmshDomain
+
+    geo = folder / "two.geo"
+    geo.write_text(TWO_REGIONS_GEO)
+    source = lambda x, t: np.where(np.asarray(x)[0] < 1.0, C1, C2)  # noqa: E731
+    return Problem("two-regions", GmshDomain(geo), Material(K1, C1),
+                   {"west": Dirichlet(piecewise_T), "east": Dirichlet(piecewise_T)}, piecewise_T, (0.05, 0.1),
+                   source=source, exact=piecewise_T, probes={"interface": (1.0, 0.5)},
+                   regions={"right": Material(K2, C2)})

@@ -13,11 +13,11 @@ from functools import partial
 
 import numpy as np
 import pytest
-from support import Run
+from support import Run, piecewise_T, two_regions_problem
 from support import run as run_solver
 
-from comparison import Dirichlet, Material, Problem, get_problem
-from comparison.geometry import Disk, GmshDomain, Polygon
+from comparison import Problem, get_problem
+from comparison.geometry import Disk, Polygon
 from comparison.metrics import observed_order
 from comparison.mms import manufactured
 
@@ -47,39 +47,9 @@ def NEUMANN_DISK() -> Problem:  # noqa: N802
     return manufactured(SMOOTH_T, Disk((0.2, 0.1), 0.8), {"boundary": "neumann"}, output_times=(0.05, 0.1))
 
 
-TWO = """
-Point(1) = {0, 0, 0}; Point(2) = {1, 0, 0}; Point(3) = {2, 0, 0};
-Point(4) = {2, 1, 0}; Point(5) = {1, 1, 0}; Point(6) = {0, 1, 0};
-Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 5}; Line(5) = {5, 6}; Line(6) = {6, 1};
-Line(7) = {2, 5};
-Curve Loop(1) = {1, 7, 5, 6}; Plane Surface(1) = {1};
-Curve Loop(2) = {2, 3, 4, -7}; Plane Surface(2) = {2};
-Physical Surface("left") = {1};
-Physical Surface("right") = {2};
-Physical Curve("west") = {6};
-Physical Curve("east") = {3};
-Physical Curve("walls") = {1, 2, 4, 5};
-"""
-
-
-K1, K2, C1, C2 = 1.0, 4.0, 1.0, 2.5
-
-
-def piecewise_T(x: np.ndarray, t: float) -> np.ndarray:  # noqa: N802
-    """Slopes 4 and 1, so that K1 * 4 = K2 * 1: temperature and flux continuous at x = 1; plus t."""
-    x0 = np.asarray(x)[0]
-    return np.where(x0 <= 1.0, 4.0 * x0, 4.0 + (x0 - 1.0)) + t
-
-
 @pytest.fixture(scope="module")
 def two_regions(tmp_path_factory) -> Problem:
-    geo = tmp_path_factory.mktemp("geo") / "two.geo"
-    geo.write_text(TWO)
-    source = lambda x, t: np.where(np.asarray(x)[0] < 1.0, C1, C2)  # noqa: E731
-    return Problem("two-regions", GmshDomain(geo), Material(K1, C1),
-                   {"west": Dirichlet(piecewise_T), "east": Dirichlet(piecewise_T)}, piecewise_T, (0.05, 0.1),
-                   source=source, exact=piecewise_T, probes={"interface": (1.0, 0.5)},
-                   regions={"right": Material(K2, C2)})
+    return two_regions_problem(tmp_path_factory.mktemp("geo"))
 
 
 def l2_error(r: Run, problem: Problem, n: int, t: float) -> float:

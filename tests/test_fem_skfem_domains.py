@@ -14,11 +14,11 @@ from functools import partial
 
 import numpy as np
 import pytest
-from support import Run
+from support import Run, piecewise_T, two_regions_problem
 from support import run as run_solver
 
-from comparison import Dirichlet, Material, Problem, get_problem, run_study
-from comparison.geometry import Annulus, Disk, GmshDomain, Polygon
+from comparison import Dirichlet, Problem, get_problem, run_study
+from comparison.geometry import Annulus, Disk, Polygon
 from comparison.metrics import observed_order
 from comparison.mms import manufactured
 from methods.fem_skfem import FemSkfem
@@ -126,39 +126,9 @@ def test_manufactured_problem_on_a_disk_with_a_neumann_rim_converges(degree):
 
 
 # -- two regions of a gmsh model --------------------------------------------------------------------
-TWO = """
-Point(1) = {0, 0, 0}; Point(2) = {1, 0, 0}; Point(3) = {2, 0, 0};
-Point(4) = {2, 1, 0}; Point(5) = {1, 1, 0}; Point(6) = {0, 1, 0};
-Line(1) = {1, 2}; Line(2) = {2, 3}; Line(3) = {3, 4}; Line(4) = {4, 5}; Line(5) = {5, 6}; Line(6) = {6, 1};
-Line(7) = {2, 5};
-Curve Loop(1) = {1, 7, 5, 6}; Plane Surface(1) = {1};
-Curve Loop(2) = {2, 3, 4, -7}; Plane Surface(2) = {2};
-Physical Surface("left") = {1};
-Physical Surface("right") = {2};
-Physical Curve("west") = {6};
-Physical Curve("east") = {3};
-Physical Curve("walls") = {1, 2, 4, 5};
-"""
-K1, K2, C1, C2 = 1.0, 4.0, 1.0, 2.5
-
-
-def piecewise_T(x: np.ndarray, t: float) -> np.ndarray:
-    """Slopes 4 and 1, so that K1 * 4 = K2 * 1: temperature and flux continuous at x = 1; plus t."""
-    x0 = np.asarray(x)[0]
-    return np.where(x0 <= 1.0, 4.0 * x0, 4.0 + (x0 - 1.0)) + t
-
-
 @pytest.fixture(scope="module")
 def two_regions(tmp_path_factory) -> Problem:
-    geo = tmp_path_factory.mktemp("geo") / "two.geo"
-    geo.write_text(TWO)
-    domain = GmshDomain(geo)
-    # T_t = 1 takes the source rho c (piecewise, with the interface on element edges); k T'' = 0 in each region
-    source = lambda x, t: np.where(np.asarray(x)[0] < 1.0, C1, C2)  # noqa: E731
-    return Problem("two-regions", domain, Material(K1, C1),
-                   {"west": Dirichlet(piecewise_T), "east": Dirichlet(piecewise_T)}, piecewise_T, (0.05, 0.1),
-                   source=source, exact=piecewise_T, probes={"interface": (1.0, 0.5)},
-                   regions={"right": Material(K2, C2)})
+    return two_regions_problem(tmp_path_factory.mktemp("geo"))
 
 
 @pytest.mark.parametrize("degree", [1, 2])
