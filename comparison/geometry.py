@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -600,8 +600,3 @@ def _segment_distance(x: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray
 
 #: Every domain type a Problem accepts besides the Box.
 MESHED_DOMAINS = (Disk, Annulus, Polygon, GmshDomain)
-
-
-def domain_kinds() -> Mapping[str, type]:
-    """Domain class by the name used in ``Problem.features`` (``"domain:disk"``, ...)."""
-    return {cls.__name__.lower(): cls for cls in MESHED_DOMAINS}

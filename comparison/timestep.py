@@ -45,8 +45,3 @@ def implicit_step(problem: Any, dx: float) -> float:
     """The default step of an implicit integrator on ``problem`` at spacing ``dx`` (see the module)."""
     times = problem.output_times
     return float(min(times[0] / FIRST_OUTPUT_STEPS, times[-1] / TOTAL_STEPS, dx**2 / max_diffusivity(problem)))
-
-
-def is_auto(value: Any) -> bool:
-    """True for ``None`` or the string ``"auto"`` (any case)."""
-    return value is None or (isinstance(value, str) and value.strip().lower() in {"auto", "none"})
