@@ -292,11 +292,11 @@ class Polygon(_MeshedDomain):
         return [(np.asarray(h[i], float), np.asarray(h[(i + 1) % len(h)], float)) for i in range(len(h))]
 
     def _distance(self, part: str, x: FloatArray) -> FloatArray:
-        return np.asarray(np.min([_segment_distance(x, a, b) for a, b in self._segments(part)], axis=0), dtype=float)
+        return _nearest_segment(x, *_as_arrays(self._segments(part)))[0]
 
     def _normal(self, part: str, x: FloatArray) -> FloatArray:
         segs = self._segments(part)
-        nearest = np.argmin([_segment_distance(x, a, b) for a, b in segs], axis=0)
+        nearest = _nearest_segment(x, *_as_arrays(segs))[1]
         # the right-hand normal of a ring's walk points out of the ring if the walk is counter-clockwise;
         # out of the body is out of the outer ring, and into a hole
         ring = self.vertices if part.startswith("edge") else self.holes[int(part[4:])]
@@ -394,13 +394,12 @@ class GmshDomain(_MeshedDomain):
         return m.points[:, f[:, 0]], m.points[:, f[:, 1]]
 
     def _distance(self, part: str, x: FloatArray) -> FloatArray:
-        a, b = self._boundary_segments(part)
-        return np.asarray(np.min([_segment_distance(x, a[:, i], b[:, i]) for i in range(a.shape[1])], axis=0), dtype=float)
+        return _nearest_segment(x, *self._boundary_segments(part))[0]
 
     def _normal(self, part: str, x: FloatArray) -> FloatArray:
         m: DomainMesh = self._info["probe"]
         a, b = self._boundary_segments(part)
-        nearest = np.argmin([_segment_distance(x, a[:, i], b[:, i]) for i in range(a.shape[1])], axis=0)
+        nearest = _nearest_segment(x, a, b)[1]
         t = (b - a) / np.linalg.norm(b - a, axis=0)
         n = np.array([t[1], -t[0]])
         mid = 0.5 * (a + b)
@@ -413,13 +412,18 @@ class GmshDomain(_MeshedDomain):
         n[:, flip] *= -1
         return n[:, nearest]
 
-    def contains(self, x: npt.ArrayLike, tol: float = 1e-12) -> BoolArray:
-        from matplotlib.tri import Triangulation
+    def _cell_of(self, x: FloatArray) -> IntArray:
+        """The triangle of the model's mesh holding each point (-1: none); the finder is built once."""
+        if "finder" not in self._info:
+            from matplotlib.tri import Triangulation
 
-        m: DomainMesh = self._info["probe"]
+            m: DomainMesh = self._info["probe"]
+            self._info["finder"] = Triangulation(m.points[0], m.points[1], m.cells).get_trifinder()
+        return np.asarray(self._info["finder"](x[0], x[1]), dtype=np.int64)
+
+    def contains(self, x: npt.ArrayLike, tol: float = 1e-12) -> BoolArray:
         xx = np.asarray(x, dtype=float).reshape(2, -1)
-        finder = Triangulation(m.points[0], m.points[1], m.cells).get_trifinder()
-        inside = np.asarray(finder(xx[0], xx[1])) >= 0
+        inside = self._cell_of(xx) >= 0
         for part in self.sides:
             inside |= self._distance(part, xx) <= max(tol, 1e-9 * max(self.lengths))
         return np.asarray(inside)
@@ -429,13 +433,10 @@ class GmshDomain(_MeshedDomain):
 
     def region_mask(self, region: str, x: npt.ArrayLike) -> BoolArray:
         """Mask of the points of ``x`` in the physical surface group ``region``."""
-        from matplotlib.tri import Triangulation
-
         if region not in self.regions:
             raise ValueError(f"GmshDomain has no region {region!r}; its regions are {', '.join(self.regions) or 'none'}")
         m: DomainMesh = self._info["probe"]
-        xx = np.asarray(x, dtype=float).reshape(2, -1)
-        cell = np.asarray(Triangulation(m.points[0], m.points[1], m.cells).get_trifinder()(xx[0], xx[1]))
+        cell = self._cell_of(np.asarray(x, dtype=float).reshape(2, -1))
         return (cell >= 0) & (m.cell_regions[np.maximum(cell, 0)] == m.regions.index(region))
 
     def _build(self, gmsh: Any, size: float) -> None:
@@ -592,10 +593,25 @@ def _in_polygon(x: FloatArray, ring: Sequence[Sequence[float]]) -> BoolArray:
     return inside
 
 
-def _segment_distance(x: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    s = np.clip(((x - a[:, None]) * ab[:, None]).sum(axis=0) / float(ab @ ab), 0.0, 1.0)
-    return np.asarray(np.linalg.norm(x - (a[:, None] + s * ab[:, None]), axis=0), dtype=float)
+def _as_arrays(segments: Sequence[tuple[FloatArray, FloatArray]]) -> tuple[FloatArray, FloatArray]:
+    """Segment end points as two ``(2, m)`` arrays."""
+    return np.stack([a for a, _ in segments], axis=1), np.stack([b for _, b in segments], axis=1)
+
+
+def _nearest_segment(x: FloatArray, a: FloatArray, b: FloatArray, block: int = 4096) -> tuple[FloatArray, IntArray]:
+    """Per point of ``x`` (shape ``(2, n)``): the distance to the nearest of the segments from
+    ``a[:, j]`` to ``b[:, j]`` and that segment's index (vectorised over segments, points in blocks)."""
+    ab = b - a  # (2, m)
+    length2 = np.maximum((ab * ab).sum(axis=0), 1e-300)
+    dist = np.empty(x.shape[1])
+    index = np.empty(x.shape[1], dtype=np.int64)
+    for start in range(0, x.shape[1], block):
+        p = x[:, start:start + block, None] - a[:, None, :]  # (2, k, m)
+        s = np.clip((p * ab[:, None, :]).sum(axis=0) / length2, 0.0, 1.0)
+        d = np.hypot(p[0] - s * ab[0], p[1] - s * ab[1])  # (k, m)
+        index[start:start + block] = np.argmin(d, axis=1)
+        dist[start:start + block] = d[np.arange(d.shape[0]), index[start:start + block]]
+    return dist, index
 
 
 #: Every domain type a Problem accepts besides the Box.
