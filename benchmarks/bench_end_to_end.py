@@ -2,12 +2,15 @@
 in ``benchmarks/results/`` and prints them against the last saved run).
 
 1. **The stability check** against 20 steps: :func:`~methods.particles.integrators.stability_estimate`
-   (a few Lanczos steps, products by the run's compiled kernel) on the plate's ``sph-brookshaw``
+   with a given step (half the limit: the Gershgorin bound of the real parts from the kernel's layout,
+   Lanczos only where it does not suffice) and with the step unset (a few Lanczos steps, products
+   by the run's compiled kernel) on the plate's ``sph-brookshaw``
    and ``fo-ssph`` operators (lattice, h = 1.1 dx; 81 x 81 to 321 x 321), and ``sph-brookshaw``
    and ``msph`` on the set jittered by 0.25 at 161 x 161 (fo-ssph and cspm refuse such sets:
    their operators have eigenvalues of positive real part there), best of 3, alternately with
    20 steps of the numba kernel (best of 3).
-   Target: stability / 20 steps <= 1 at every size. Its growth against the unknowns (linear).
+   Target: check / 20 steps <= 1 at every size (the estimate with dt unset is printed beside it:
+   a run that takes the limit's step is thousands of steps). Its growth against the unknowns (linear).
 2. **Time-dependent data** against constant data, 81 x 81, 10^4 steps of ``fo-ssph``'s plate
    operator: the same affine part, once constant, once as a function of ``t`` given at many
    times at once (``SemiDiscrete.affine_at``: rows for a whole output interval), once as
@@ -64,9 +67,10 @@ def _plate_solver(name: str, N: int, backend: str = "numba", **params):
 
 # -- 1. the stability check --------------------------------------------------------------------
 def stability() -> None:
-    from methods.particles.integrators import compiled_euler, stability_estimate
+    from methods.particles.integrators import compiled_euler, stability_estimate, stable_step
 
-    print("\n1. stability check (Lanczos bound of the dominant eigenvalue) against 20 explicit steps, plate")
+    print("\n1. stability check against 20 explicit steps, plate: a given dt (Gershgorin bound first) and dt unset "
+          "(Lanczos bound of the dominant eigenvalue)")
     cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321)]
     cases += [(name, 161, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
     grow: dict[str, tuple[list[int], list[float]]] = {}
@@ -78,20 +82,27 @@ def stability() -> None:
         u, c = np.random.default_rng(0).random(E.n), np.zeros(E.n)
         stepper = E.stepper(u)
         stepper.advance(c, 1e-12, 40)  # the thread chooser times both counts
-        est, steps20 = np.inf, np.inf
-        for _ in range(3):  # alternately, so that both see the same load
+        est = check = steps20 = np.inf
+        for _ in range(3):  # alternately, so that all see the same load
             system.stability = None
             est = min(est, history.best_time(functools.partial(stability_estimate, system), 1))
+            found = system.stability
+            dt = 0.5 * stable_step("euler", found.eigenvalue)  # a step a user gives: half the limit
+            system.stability = None
+            check = min(check, history.best_time(functools.partial(stability_estimate, system, dt, "euler"), 1))
+            checked = system.stability
             steps20 = min(steps20, history.best_time(functools.partial(stepper.advance, c, 1e-12, 20), 1))
-        found = system.stability
         tag = f"{name} {N}" + (" jitter" if params else "")
-        ratio = est / steps20
-        print(f"   {tag:24s} n={E.n:7d} {E.format:8s} stability {est * 1e3:8.2f} ms ({found.how}, {found.iterations:2d} "
-              f"products)  20 steps {steps20 * 1e3:8.2f} ms  ratio {ratio:5.2f} (target <= 1): "
-              f"{history.verdict(ratio, at_most=1.0)}")
+        ratio, ratio_check = est / steps20, check / steps20
+        print(f"   {tag:24s} n={E.n:7d} {E.format:8s} 20 steps {steps20 * 1e3:7.2f} ms; check of a given dt "
+              f"{check * 1e3:6.2f} ms ({checked.how}), ratio {ratio_check:5.2f} (target <= 1): "
+              f"{history.verdict(ratio_check, at_most=1.0)}; estimate with dt unset {est * 1e3:6.2f} ms ({found.how}, "
+              f"{found.iterations:2d} products), ratio {ratio:5.2f}")
         key = tag.replace(" ", "_")
         FIGURES[f"stability_s[{key}]"] = est
         FIGURES[f"stability_over_20_steps[{key}]"] = ratio
+        FIGURES[f"stability_check_s[{key}]"] = check
+        FIGURES[f"stability_check_over_20_steps[{key}]"] = ratio_check
         if not params:
             sizes, values = grow.setdefault(name, ([], []))
             sizes.append(E.n)

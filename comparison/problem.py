@@ -195,10 +195,13 @@ class Material:
     heat_capacity: float | Callable[[FloatArray], npt.ArrayLike] = 1.0
     conductivity_derivative: Callable[..., npt.ArrayLike] | None = None
     temperature_dependent: bool | None = None
+    #: ``k(x, T)`` (two arguments): found once here, not at every evaluation (an explicit run
+    #: evaluates k at every step, and ``inspect.signature`` costs about 10 us)
+    _k_of_x: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if callable(self.conductivity):
-            _arity(self.conductivity, "conductivity", (1, 2))
+            object.__setattr__(self, "_k_of_x", _arity(self.conductivity, "conductivity", (1, 2)) == 2)
         else:
             k = _number(self.conductivity, "conductivity")
             if not (math.isfinite(k) and k > 0):
@@ -218,7 +221,7 @@ class Material:
     @property
     def space_dependent(self) -> bool:
         """True for ``k(x, T)``."""
-        return callable(self.conductivity) and _arity(self.conductivity, "conductivity", (1, 2)) == 2
+        return self._k_of_x
 
     @property
     def varying_heat_capacity(self) -> bool:
@@ -240,8 +243,8 @@ class Material:
         if not callable(self.conductivity):
             return np.full(T.shape, self.conductivity)
         if self.space_dependent:
-            return np.broadcast_to(np.asarray(self.conductivity(_points(x, T, "k(x, T)"), T), dtype=float), T.shape).copy()
-        return np.broadcast_to(np.asarray(self.conductivity(T), dtype=float), T.shape).copy()
+            return _fresh(self.conductivity(_points(x, T, "k(x, T)"), T), T)
+        return _fresh(self.conductivity(T), T)
 
     def dk(self, T: npt.ArrayLike, x: npt.ArrayLike | None = None) -> FloatArray:
         """Derivative ``dk/dT`` at ``T`` (and ``x``): exact where given, else a central difference."""
@@ -250,7 +253,7 @@ class Material:
             return np.zeros(T.shape)
         if self.conductivity_derivative is not None:
             args = (_points(x, T, "dk(x, T)"), T) if self.space_dependent else (T,)
-            return np.broadcast_to(np.asarray(self.conductivity_derivative(*args), dtype=float), T.shape).copy()
+            return _fresh(self.conductivity_derivative(*args), T)
         eps = 1e-6 * np.maximum(1.0, np.abs(T))
         return (self.k(T + eps, x) - self.k(T - eps, x)) / (2 * eps)
 
@@ -270,6 +273,14 @@ class Material:
                 raise ValueError("the diffusivity of a temperature- or space-dependent material needs T (and x)")
             return self.conductivity / self.rho_c(x)
         return self.k(T, x) / self.rho_c(x)
+
+
+def _fresh(value: Any, T: FloatArray) -> FloatArray:
+    """``value`` as a new float array of ``T``'s shape (broadcast where it is a number or smaller)."""
+    v = np.asarray(value, dtype=float)
+    if v.shape == T.shape:  # np.broadcast_to costs ~4 us, a copy of a small array ~0.3 us
+        return v.copy()
+    return np.broadcast_to(v, T.shape).copy()
 
 
 def _number(value: Any, what: str) -> float:

@@ -20,6 +20,7 @@ from methods.particles.integrators import (
     affine_rows,
     compiled_euler,
     dominant_eigenvalue,
+    gershgorin_bounds,
     integrate,
     make_stepper,
     stability_estimate,
@@ -136,6 +137,49 @@ def test_the_chosen_step_is_stable(case: str) -> None:
     assert dt <= true_limit  # and within the 5 % of the estimate
     unstable = np.linalg.norm(_plain_euler(L, np.zeros(L.shape[0]), u0, 1.15 * true_limit, 300))
     assert unstable / np.linalg.norm(u0) > 1e3  # |1 + dt lambda| = 1.3 on the dominant mode
+
+
+@pytest.mark.parametrize("case", list(OPERATORS))
+def test_gershgorin_bounds_hold_every_eigenvalue_real_part(case: str) -> None:
+    name, problem, N, params = OPERATORS[case]
+    L = _particle_operator(name, problem, N, **params)
+    ev = np.linalg.eigvals(L.toarray())
+    low, high = gershgorin_bounds(L)
+    # a theorem, not an estimate: every real part inside, round-off aside
+    assert low <= ev.real.min() * (1 + 1e-12) and ev.real.max() <= high + 1e-9 * abs(low)
+    assert abs(low) <= 2.5 * np.abs(ev).max()  # and useful: 1.2 to 2.2 times on the plate's operators
+
+
+@pytest.mark.parametrize("case", ["brookshaw-2d", "brookshaw-2d-jitter", "msph-2d-jitter", "fo-ssph-3d"])
+def test_gershgorin_bounds_from_the_kernel_layout_match_the_matrix(case: str) -> None:
+    pytest.importorskip("numba")
+    name, problem, N, params = OPERATORS[case]
+    L = _particle_operator(name, problem, N, **params)
+    from methods.particles.kernels_numba import CompiledEuler
+
+    layouts = [CompiledEuler(L), CompiledEuler(L, stencil=False), CompiledEuler(L, dia_fill=0.0)]
+    assert layouts[-1].format == "csr"
+    for kernel in layouts:  # row segments with shared runs or not (lattice or jittered), CSR
+        # the same sums in another order: round-off of the largest entry
+        assert np.allclose(kernel.gershgorin(), gershgorin_bounds(L), rtol=1e-12, atol=1e-12 * abs(L).max())
+
+
+def test_a_given_step_is_checked_by_the_gershgorin_bound_where_it_suffices() -> None:
+    L = _particle_operator("sph-brookshaw", "plate", 25)
+    low, _ = gershgorin_bounds(L)
+    g_limit = stable_step("euler", complex(low))
+    s = _system(L, np.zeros(L.shape[0]))
+    est = stability_estimate(s, 0.9 * g_limit, "euler")
+    assert est.how == "gershgorin" and est.iterations == 0 and est.eigenvalue.real == low
+    assert stability_estimate(s, 0.5 * g_limit, "euler") is est  # a smaller step: the same bound suffices
+    # a step beyond the bound's limit (and within the true one, 1.23 times as long here): Lanczos decides
+    est2 = stability_estimate(s, 1.1 * g_limit, "euler")
+    assert est2.how == "lanczos" and est2.seconds >= est.seconds  # the bound's time is counted too
+    assert stable_step("euler", est2.eigenvalue) >= 1.1 * g_limit
+    assert stability_estimate(s) is est2  # the step unset: the close estimate, already found
+    s2 = _system(L, np.zeros(L.shape[0]))
+    stability_estimate(s2, 0.9 * g_limit, "euler")
+    assert stability_estimate(s2).how == "lanczos"  # the step unset after a bound: found closely now
 
 
 def test_stability_estimate_is_found_once_per_system_and_timed() -> None:

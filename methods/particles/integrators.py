@@ -716,23 +716,70 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     return complex(low if abs(low) >= abs(high) else high, 0.0), how, products
 
 
-def stability_estimate(system: SemiDiscrete) -> StabilityEstimate:
-    """The dominant eigenvalue of ``system``'s stability operator (:func:`dominant_eigenvalue`),
-    found once and kept on the system (``system.stability``), timed as ``stability_s``.
+def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, float]:
+    r"""``(low, high)``: the ends of the Gershgorin discs of the symmetric part
+    :math:`H = (A + A^T)/2`, centres :math:`A_{ii}`, radii
+    :math:`\tfrac12\sum_{j \ne i} (|A_{ij}| + |A_{ji}|)`. Every eigenvalue of ``A`` has its real
+    part in ``[low, high]`` (the numerical range, Bendixson 1902, lies over
+    :math:`[\lambda_{min}(H), \lambda_{max}(H)]`, and Gershgorin's discs hold :math:`H`'s
+    eigenvalues): a bound that costs one pass over the operator. On the particle operators of
+    the plate it is 1.2 to 2.2 times the dominant eigenvalue (Lanczos: 1.004 to 1.02).
 
-    A solver calls it in its ``setup`` (after building the compiled kernel, whose steps are then
-    the Lanczos products), so that :func:`integrate` finds it there and the harness counts it as
-    set-up time, not solve time."""
-    if system.stability is None:
-        start = time.perf_counter()
-        op = system.stability_operator if system.stability_operator is not None else system.L
-        if op is None:
-            lam, how, k = 0j, "none", 0
-        else:
-            kernel = system.compiled if (system.compiled is not None and op is system.L) else None
-            lam, how, k = dominant_eigenvalue(op, kernel)
-        system.stability = StabilityEstimate(lam, how, k, time.perf_counter() - start)
+    With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), from the
+    kernel's own layout (a lattice operator: a pass over ``n``, less than a step).
+    """
+    if kernel is not None:
+        return kernel.gershgorin()  # type: ignore[no-any-return]
+    A = sparse.csr_matrix(A)
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    on = A.indices == rows
+    d = np.bincount(rows[on], weights=A.data[on], minlength=n)
+    a = 0.5 * np.abs(A.data)
+    a[on] = 0.0
+    radius = np.bincount(rows, weights=a, minlength=n) + np.bincount(A.indices, weights=a, minlength=n)
+    return float(np.min(d - radius)), float(np.max(d + radius))
+
+
+def stability_estimate(system: SemiDiscrete, dt: float | None = None, method: str = "euler") -> StabilityEstimate:
+    """The dominant eigenvalue of ``system``'s stability operator, found once and kept on the
+    system (``system.stability``), timed as ``stability_s``.
+
+    With a step ``dt`` of the explicit ``method`` to check, the Gershgorin bound of the real parts
+    (:func:`gershgorin_bounds`, one pass over the operator) is tried first: where ``dt`` is within
+    the limit it gives, the check is done (``how = "gershgorin"``; the estimate is then a bound,
+    20 to 55 % beyond the dominant eigenvalue on the plate's operators, and ``dt_stable`` a lower
+    bound of the limit). Otherwise, or with ``dt`` unset (the step is then a fraction of the
+    limit, which must be close), a few Lanczos steps (:func:`dominant_eigenvalue`).
+
+    A solver calls it in its ``setup`` with the step it will take (after building the compiled
+    kernel, whose layout and steps the bound and the Lanczos products use), so that
+    :func:`integrate` finds it there and the harness counts it as set-up time, not solve time.
+    """
+    est = system.stability
+    if est is not None and (est.how != "gershgorin" or (dt is not None and _within(dt, method, est.eigenvalue))):
+        return est
+    start = time.perf_counter()
+    op = system.stability_operator if system.stability_operator is not None else system.L
+    if op is None:
+        system.stability = StabilityEstimate(0j, "none", 0, time.perf_counter() - start)
+        return system.stability
+    kernel = system.compiled if (system.compiled is not None and op is system.L) else None
+    before = est.seconds if est is not None else 0.0  # a bound found before that did not suffice
+    if dt is not None and est is None and op.shape[0] > 64:
+        low, high = gershgorin_bounds(op, kernel)
+        lam = complex(low if abs(low) >= abs(high) else high, 0.0)
+        if lam.real <= 0.0 and _within(dt, method, lam):
+            system.stability = StabilityEstimate(lam, "gershgorin", 0, time.perf_counter() - start)
+            return system.stability
+    lam, how, k = dominant_eigenvalue(op, kernel)
+    system.stability = StabilityEstimate(lam, how, k, before + time.perf_counter() - start)
     return system.stability
+
+
+def _within(dt: float, method: str, lam: complex) -> bool:
+    """``dt`` within the explicit ``method``'s stability limit for the eigenvalue ``lam``."""
+    return dt <= stable_step(method, lam) * (1 + 1e-6)
 
 
 def stable_step(method: str, lam: complex) -> float:
@@ -765,7 +812,7 @@ def _step_size(system: SemiDiscrete, method: str, dt: float | None, times: Float
     in time), a hundredth of the shortest (exponential with time-dependent data, whose midpoint rule
     is second order in the step), a twentieth of the shortest (theta)."""
     if method in EXPLICIT:
-        est = stability_estimate(system)
+        est = stability_estimate(system, dt, method)
         lam = est.eigenvalue
         limit = stable_step(method, lam)
         report.eigenvalue, report.dt_stable = lam, limit

@@ -221,6 +221,76 @@ def segment_euler(seg, groups, offs, coef, up, bp, pad, c, h, steps, tile, acc_s
             up[i] = bp[i]
 
 
+@numba.njit(cache=True, nogil=True)
+def _disc_ends(d, radius):  # pragma: no cover - compiled
+    """``(min(d - radius), max(d + radius))`` over the rows."""
+    lo, hi = np.inf, -np.inf
+    for i in range(d.size):
+        lo = min(lo, d[i] - radius[i])
+        hi = max(hi, d[i] + radius[i])
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def csr_gershgorin(indptr, indices, data):  # pragma: no cover - compiled
+    """The ends of the Gershgorin discs of the symmetric part ``(L + L^T)/2`` of a CSR ``L``:
+    centres ``L_ii``, radii ``(sum_j |L_ij| + sum_j |L_ji|) / 2`` over ``j != i``, in one pass."""
+    n = indptr.size - 1
+    d, radius = np.zeros(n), np.zeros(n)
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            if j == i:
+                d[i] += data[k]
+            else:
+                a = 0.5 * abs(data[k])
+                radius[i] += a
+                radius[j] += a
+    return _disc_ends(d, radius)
+
+
+@numba.njit(cache=True, nogil=True)
+def segment_gershgorin(seg, offs, coef, n):  # pragma: no cover - compiled
+    """:func:`csr_gershgorin` of an operator stored as row segments: a shared segment adds its
+    few weights to whole ranges of rows and columns (a difference array, summed once), rows of
+    their own one by one; the cost is one pass over ``n`` plus the stored weights."""
+    d, radius = np.zeros(n), np.zeros(n)
+    dd, dr = np.zeros(n + 1), np.zeros(n + 1)  # range adds: += at the start, -= past the end
+    for q in range(seg.shape[0]):
+        r0, m, k0, k1, c0, rs = seg[q, 0], seg[q, 1], seg[q, 2], seg[q, 3], seg[q, 4], seg[q, 5]
+        for k in range(k0, k1):
+            off = offs[k]
+            if rs == 0:
+                w = coef[c0 + k - k0]
+                if off == 0:
+                    dd[r0] += w
+                    dd[r0 + m] -= w
+                elif w != 0.0:
+                    a = 0.5 * abs(w)
+                    dr[r0] += a  # the rows r0 .. r0 + m - 1
+                    dr[r0 + m] -= a
+                    c_lo, c_hi = max(r0 + off, 0), min(r0 + m + off, n)  # their columns r0 + off .. r0 + m - 1 + off
+                    if c_hi > c_lo:  # (a weight below the run's rtol may stand for a column past an end)
+                        dr[c_lo] += a
+                        dr[c_hi] -= a
+            else:
+                for r in range(m):
+                    w = coef[c0 + (k - k0) * rs + r]
+                    if off == 0:
+                        d[r0 + r] += w
+                    elif w != 0.0 and 0 <= r0 + r + off < n:  # (a zero's column may lie outside the operator)
+                        a = 0.5 * abs(w)
+                        radius[r0 + r] += a
+                        radius[r0 + r + off] += a
+    acc_d = acc_r = 0.0
+    for i in range(n):
+        acc_d += dd[i]
+        acc_r += dr[i]
+        d[i] += acc_d
+        radius[i] += acc_r
+    return _disc_ends(d, radius)
+
+
 class CompiledEuler:
     """Explicit Euler steps of ``du/dt = L u + c`` by the compiled kernels.
 
@@ -334,6 +404,14 @@ class CompiledEuler:
     def warm(self) -> None:
         """Compile (or load from the cache) the kernel for this operator's argument types."""
         self.run(np.zeros(self.n), np.zeros(self.n), 0.0, 0)
+
+    def gershgorin(self) -> tuple[float, float]:
+        """The ends ``(low, high)`` of the Gershgorin discs of the operator's symmetric part: every
+        eigenvalue of ``L`` has its real part between them (Bendixson, with Gershgorin's theorem on
+        ``(L + L^T)/2``). From the stored layout: a lattice operator's costs a pass over ``n``."""
+        if self.format == "csr":
+            return csr_gershgorin(self.indptr, self.indices, self.data)  # type: ignore[no-any-return]
+        return segment_gershgorin(self.seg, self.offsets, self.coef, self.n)  # type: ignore[no-any-return]
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:

@@ -92,3 +92,20 @@ class FusedStep:
         for rows, cols, n_row, n_col, offsets, data in self.calls:
             matvec(n_row, n_col, offsets.size, n_col, offsets, data, u[cols], out[rows])
         return out
+
+
+class Product:
+    """``x -> A @ x`` for a CSR ``A`` by scipy's compiled ``csr_matvec``, without the sparse
+    array's dispatch (about 5 us a call, which a run of 1e5 explicit steps on a few dozen
+    particles pays several times per step); the same arithmetic as ``A @ x``."""
+
+    def __init__(self, A: sparse.spmatrix) -> None:
+        self.A = A = sparse.csr_matrix(A, dtype=np.float64)
+        self.shape = A.shape
+
+    def __call__(self, x: FloatArray) -> FloatArray:
+        A = self.A
+        y = np.zeros(self.shape[0])
+        _sparsetools.csr_matvec(self.shape[0], self.shape[1], A.indptr, A.indices, A.data,
+                                np.ascontiguousarray(x, dtype=np.float64), y)
+        return y

@@ -95,6 +95,7 @@ from .integrators import (
     warm_stability,
 )
 from .kernels import KERNELS, get_kernel
+from .kernels_scipy import Product
 from .neighbours import Pairs, find_pairs
 from .particleset import BOX_DISTRIBUTIONS, DISTRIBUTIONS, VOLUMES, particle_set
 
@@ -301,7 +302,8 @@ class ParticleSolver(Solver):
         if p["time_integrator"] in EXPLICIT:
             with self.jit():  # the Lanczos update's machine code (numba's disk cache)
                 warm_stability()
-            stability_estimate(self.system)  # the stable step, in set-up; its own time is the counter stability_s
+            # the stable step (or the check of the step given), in set-up; its own time is the counter stability_s
+            stability_estimate(self.system, self._step(), p["time_integrator"])
 
     def _quality(self) -> dict[str, float]:
         """``min_spacing_over_h`` and ``fill_distance_over_h`` of the particle set (on a regular
@@ -459,11 +461,11 @@ class ParticleSolver(Solver):
             stab = stab + _rows(self.flux_matrix(k_hi) @ sparse.diags(b_hi) @ fb.select(), 1.0 / rc)
         stab = sparse.csr_matrix(sparse.csr_matrix(stab)[free][:, free])
         if self.k is not None:  # linear conduction, nonlinear boundary: A T + C q(T)
-            A = self.operator(self.k)
-            C = self.flux_matrix(self.k) if fb.m else None
+            A = Product(self.operator(self.k))
+            C = Product(self.flux_matrix(self.k)) if fb.m else None
 
             def conduction(T: FloatArray, q: FloatArray) -> FloatArray:
-                return A @ T + (C @ q if C is not None else 0.0)
+                return A(T) + (C(q) if C is not None else 0.0)
         else:
             conduction = self.conduction
         T = np.zeros(self.ps.n)
@@ -550,6 +552,7 @@ class SplitSolver(ParticleSolver):
             self.C = bnd.split_flux(G, self.B)
             a, sign = fb.axis()
             self._axis, self._sign = a, sign
+        self._G = [Product(Ga) for Ga in G]  # conduction()'s products (a nonlinear run: every step)
 
     def operator(self, k: float | FloatArray) -> sparse.csr_matrix:
         if np.isscalar(k):
@@ -567,15 +570,15 @@ class SplitSolver(ParticleSolver):
             phi = np.zeros((len(G), n))
             if q.size:
                 phi[self._axis, self.fb.particle] = self._sign * q
-            for a, Ga in enumerate(G):
-                F = kT * (Ga @ T)  # pass 1: k(T_i) <grad T>_i
+            for a, Ga in enumerate(self._G):
+                F = kT * Ga(T)  # pass 1: k(T_i) <grad T>_i
                 F[rows[a]] = phi[a, rows[a]]  # the normal flux is prescribed
-                out += Ga @ F  # pass 2: divergence
+                out += Ga(F)  # pass 2: divergence
             return out
-        F = np.concatenate([kT * (Ga @ T) for Ga in G])
+        F = np.concatenate([kT * Ga(T) for Ga in self._G])
         F = self.P @ F + (self.B @ q if q.size else 0.0)
-        for a, Ga in enumerate(G):
-            out += Ga @ F[a * n:(a + 1) * n]
+        for a, Ga in enumerate(self._G):
+            out += Ga(F[a * n:(a + 1) * n])
         return out
 
 
@@ -723,6 +726,10 @@ class LaplacianFormSolver(ParticleSolver):
         self.counters["operator_fallbacks"] = F.fallbacks
         self.L_unit = F.lap
         self.E = self.fb.scatter()
+        # the products of conduction(), which a nonlinear run calls at every step
+        self._lap, self._E = Product(F.lap), Product(self.E)
+        self._grad = [Product(Gb) for Gb in F.grad]
+        self._plain_grad = [Product(Gb) for Gb in F.plain_grad] if self.k_of_x else []
 
     def operator(self, k: float | FloatArray) -> sparse.csr_matrix:
         F = self.F
@@ -745,13 +752,13 @@ class LaplacianFormSolver(ParticleSolver):
         return sparse.csr_matrix(C)
 
     def conduction(self, T: FloatArray, q: FloatArray) -> FloatArray:
-        F, E = self.F, self.E
+        F, E = self.F, self._E
         kT = self._k_T(T)
         g = q / kT[self.fb.particle] if q.size else np.zeros(0)
-        lap = F.lap @ T + (E @ (F.lap_g * g) if g.size else 0.0)
-        grads = [F.grad[b] @ T + (E @ (F.grad_g[b] * g) if g.size else 0.0) for b in range(len(F.grad))]
+        lap = self._lap(T) + (E(F.lap_g * g) if g.size else 0.0)
+        grads = [Gb(T) + (E(F.grad_g[b] * g) if g.size else 0.0) for b, Gb in enumerate(self._grad)]
         if self.k_of_x:  # grad k(x, T) by the plain gradient of its values
-            return kT * lap + sum((F.plain_grad[b] @ kT) * grads[b] for b in range(len(grads)))
+            return kT * lap + sum(Pb(kT) * grads[b] for b, Pb in enumerate(self._plain_grad))
         return kT * lap + self._dk_T(T) * sum(gb**2 for gb in grads)
 
 
