@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from . import __version__
+from .executors import default_workers
 
 if TYPE_CHECKING:
     from .harness import Study
@@ -92,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--out", metavar="DIR", help="output folder (default: the study's `out`, else results/NAME)")
     a.add_argument("--quick", action="store_true", help="coarse resolutions and fewer seeds, for a first look")
     a.add_argument("--study", metavar="NAME|FILE", help="a registered study or a study TOML file")
-    _executor_args(a)
+    _executor_args(a, default="process" if default_workers() > 1 else "serial")
 
     rep = sub.add_parser("report", help="rewrite the tables and figures from a results folder",
                          description="Rewrite runs.csv, values.csv, report.md and the figures of DIR from its "
@@ -101,11 +102,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _executor_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--executor", choices=("serial", "process", "dask"), default="serial",
-                   help="where runs execute (default %(default)s)")
+def _executor_args(p: argparse.ArgumentParser, default: str = "serial") -> None:
+    if default == "process":
+        what = ("where runs execute (default: process, one worker per core, each run on one thread beside the "
+                "others; serial runs each alone, for timings of a quiet machine)")
+    else:
+        what = "where runs execute (default %(default)s)"
+    p.add_argument("--executor", choices=("serial", "process", "dask"), default=default, help=what)
     p.add_argument("--scheduler", metavar="ADDRESS", help="a dask scheduler address (with --executor dask)")
-    p.add_argument("--workers", type=int, metavar="K", help="worker processes for process/dask executors")
+    p.add_argument("--workers", type=int, metavar="K",
+                   help="worker processes for process/dask executors (default: the cores this process may use)")
     p.add_argument("--timeout", metavar="SECONDS", help="time limit per run (replaces a study group's own)")
     p.add_argument("--force", action="store_true",
                    help=f"start even a run of more than {STEP_LIMIT:.0e} time steps (refused otherwise) or one "

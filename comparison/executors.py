@@ -58,8 +58,35 @@ def execute(kind: str, jobs: Sequence[Job], index: Sequence[int], run: Run, fini
         for i, job in zip(index, jobs):
             finish(i, run(job))
         return
-    n = workers or min(len(jobs), os.cpu_count() or 1)
+    n = workers or min(len(jobs), default_workers())
     (_process_pool if kind == "process" else _dask)(jobs, index, run, finish, n, scheduler)
+
+
+def default_workers() -> int:
+    """Worker processes when none are asked for: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+#: Environment variables that set a library's thread count: a worker gets the cores divided among the workers
+THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _worker_threads(workers: int) -> Iterator[None]:
+    """``os.environ`` with every thread count at the cores per worker (at least 1) while workers
+    start (a spawned process copies it), so that ``workers`` processes do not each start a
+    thread per core; variables the user set are kept."""
+    share = str(max(1, default_workers() // max(1, workers)))
+    added = [v for v in THREAD_VARIABLES if v not in os.environ]
+    os.environ.update(dict.fromkeys(added, share))
+    try:
+        yield
+    finally:
+        for v in added:
+            os.environ.pop(v, None)
 
 
 # -- the process executor: one spawned worker per slot, each with its own pipe ----------------
@@ -138,7 +165,8 @@ def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: F
     try:
         while pending or any(w.job is not None for w in workers):
             while pending and len(workers) < n:
-                workers.append(_Worker(ctx))
+                with _worker_threads(n):
+                    workers.append(_Worker(ctx))
             for w in list(workers):
                 if w.job is None and pending:
                     i, job = pending.popleft()
@@ -238,7 +266,8 @@ def _dask(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: Finish, n
         # a task whose worker died is given one more worker (allowed-failures 1): a run that only
         # shared the dying worker gets its chance, the run that killed it twice is marked crashed
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+            with _worker_threads(n):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
         slots = n
     pending = deque(zip(index, jobs))

@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 
 from . import metrics, references
-from .executors import check_executor, execute
+from .executors import check_executor, default_workers, execute
 from .fingerprint import code_version, problem_fingerprint, run_key
-from .jobs import expand_params, make_jobs, registered_class
+from .jobs import estimated_steps, expand_params, make_jobs, registered_class
 from .problem import Problem, evaluate_field, line_points
 from .records import (
     EXTRA_RUN_COLUMNS,
@@ -56,8 +56,8 @@ from .store import Store
 
 __all__ = [
     "EXTRA_RUN_COLUMNS", "EXTRA_VALUE_COLUMNS", "LINE_SAMPLES", "RUN_COLUMNS", "STATUSES", "VALUE_COLUMNS",
-    "Job", "RunResult", "RunTimeout", "Study", "StudyInputError", "code_version", "expand_params", "make_jobs",
-    "problem_fingerprint", "run_job", "run_key", "run_study", "truth_for", "warm_up",
+    "Batch", "Job", "RunResult", "RunTimeout", "Study", "StudyInputError", "code_version", "expand_params", "make_jobs",
+    "plan_study", "problem_fingerprint", "run_batches", "run_job", "run_key", "run_study", "truth_for", "warm_up",
 ]
 
 #: A field ``f(x, t)``: the exact solution or a reference.
@@ -156,7 +156,7 @@ def run_job(job: Job) -> RunResult:
     row.update(problem=problem.name, solver=job.solver, resolution=int(job.resolution),
                params=job.params_json, versions=library_versions(), host=socket.gethostname(),
                dx=problem.domain.spacing(job.resolution), steps=None, n_points=None,
-               output_times=json.dumps(list(problem.output_times)))
+               output_times=json.dumps(list(problem.output_times)), concurrent_runs=int(job.concurrency))
     values: list[dict[str, Any]] = []
     fields: dict[str, np.ndarray] = {}
     cls = job.solver_class
@@ -503,13 +503,67 @@ def run_study(
         One untimed warm-up per solver, problem and parameters in each process before the
         first timed run (:func:`warm_up`), so that first-call costs are not counted.
     """
+    check_executor(executor, workers, scheduler)
+    batch = plan_study(problems, solvers, resolutions, params, store, scheduler=scheduler, timeout=timeout,
+                       missing=missing, line_samples=line_samples, force=force, repeats=repeats, warmup=warmup)
+    run_batches([batch], executor, workers=workers, scheduler=scheduler, progress=progress)
+    return batch.study()
+
+
+@dataclass
+class Batch:
+    """The runs of one :func:`run_study` call, planned by :func:`plan_study`: the jobs, their
+    store keys, the results found in the store (or marked skipped) and the positions still to run.
+    :func:`run_batches` runs the rest of many batches in one executor; :meth:`study` gives the tables."""
+
+    jobs: list[Job]
+    keys: list[str]
+    results: list[RunResult | None]
+    todo: list[int]
+    store: Store | None
+    repeats: int
+
+    def finish(self, i: int, result: RunResult) -> None:
+        """Job ``i``'s result: keyed, kept and written to the store as it arrives."""
+        result.run["run_id"] = self.keys[i]
+        for v in result.values:
+            v["run_id"] = self.keys[i]
+        self.results[i] = result
+        if self.store is not None:
+            self.store.save(self.keys[i], result)
+
+    def study(self) -> Study:
+        """The ``runs`` and ``values`` tables of the batch's results, in the jobs' order."""
+        done = [r for r in self.results if r is not None]
+        runs = pd.DataFrame([r.run for r in done], columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
+        vals = pd.DataFrame([v for r in done for v in r.values], columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS)
+        return Study(runs, vals, self.store, self.repeats)
+
+
+def plan_study(
+    problems: Iterable[str | Problem] | str | Problem,
+    solvers: Iterable[str | type[Solver] | Solver] | str | type[Solver],
+    resolutions: Iterable[int] | int,
+    params: Mapping[str, Any] | None = None,
+    store: Store | str | Path | None = None,
+    *,
+    scheduler: str | None = None,
+    timeout: float | None = None,
+    missing: str = "raise",
+    line_samples: int = LINE_SAMPLES,
+    force: bool = False,
+    repeats: int = 1,
+    warmup: bool = True,
+) -> Batch:
+    """The jobs of :func:`run_study` (same arguments) with what the store already holds: nothing runs.
+
+    Bad input raises here, before anything runs."""
     if isinstance(problems, (str, Problem)):
         problems = [problems]
     if isinstance(solvers, (str, Solver)) or (isinstance(solvers, type) and issubclass(solvers, Solver)):
         solvers = [solvers]
     if isinstance(resolutions, (int, np.integer)):
         resolutions = [int(resolutions)]
-    check_executor(executor, workers, scheduler)
     repeats = check_repeats(repeats)
     jobs = [dataclasses.replace(j, repeats=repeats, warmup=bool(warmup))
             for j in make_jobs(problems, solvers, resolutions, params, missing=missing, timeout=timeout,
@@ -536,33 +590,59 @@ def run_study(
             todo.append(i)
     if not force and scheduler is None:  # a remote scheduler's workers have memory of their own
         todo = [i for i in todo if not _too_big(i, jobs[i], keys[i], results)]
-
     if db is not None and db.unreadable:
         print(f"heatbench: note: {len(db.unreadable)} stored run(s) in {db.path} could not be read and are "
               "computed again", file=sys.stderr)
-    bar = _progress(len(jobs), len(jobs) - len(todo), progress and root)
+    return Batch(jobs, keys, results, todo, db, repeats)
 
-    def finish(i: int, result: RunResult) -> None:
-        result.run["run_id"] = keys[i]
-        for v in result.values:
-            v["run_id"] = keys[i]
-        results[i] = result
-        if db is not None:
-            db.save(keys[i], result)
+
+def run_batches(batches: Sequence[Batch], executor: str = "serial", *, workers: int | None = None,
+                scheduler: str | None = None, progress: bool = False) -> None:
+    """Run what ``batches`` still need in one executor (one pool of workers for them all).
+
+    The serial executor runs them in order. The others take the longest-looking runs first
+    (points times steps, :func:`work_estimate`), so that a long run does not start last and
+    leave the other workers idle; each job then says how many ran at once (``concurrent_runs``).
+    """
+    check_executor(executor, workers, scheduler)
+    items = [(b, i) for b in batches for i in b.todo]
+    if executor != "serial":
+        items.sort(key=lambda bi: -work_estimate(bi[0].jobs[bi[1]]))
+    at_once = concurrency(executor, len(items), workers, scheduler)
+    jobs = [dataclasses.replace(b.jobs[i], concurrency=at_once) for b, i in items]
+    total = sum(len(b.jobs) for b in batches)
+    bar = _progress(total, total - len(items), progress and _is_root())
+
+    def finish(k: int, result: RunResult) -> None:
+        b, i = items[k]
+        b.finish(i, result)
         if bar is not None:
-            j = jobs[i]
+            j = b.jobs[i]
             bar.set_postfix_str(f"{j.problem.name} {j.solver} N={j.resolution}: {result.run['status']}")
             bar.update(1)
 
     try:
-        execute(executor, [jobs[i] for i in todo], todo, run_job, finish, workers, scheduler)
+        execute(executor, jobs, list(range(len(items))), run_job, finish, workers, scheduler)
     finally:
         if bar is not None:
             bar.close()
-    runs = pd.DataFrame([r.run for r in results if r is not None], columns=RUN_COLUMNS + EXTRA_RUN_COLUMNS)
-    vals = pd.DataFrame([v for r in results if r is not None for v in r.values],
-                        columns=VALUE_COLUMNS + EXTRA_VALUE_COLUMNS)
-    return Study(runs, vals, db, repeats)
+
+
+def concurrency(executor: str, jobs: int, workers: int | None, scheduler: str | None) -> int:
+    """How many runs execute at once on one machine: 1 (serial), the process pool's workers, or
+    the local dask cluster's (a remote scheduler's workers are elsewhere: taken as 1 each)."""
+    if executor == "serial" or jobs <= 1 or (executor == "dask" and scheduler is not None):
+        return 1
+    return max(1, min(jobs, workers or default_workers()))
+
+
+def work_estimate(job: Job) -> float:
+    """A rough size of a run, for ordering only: its points (the grid's, or the resolution to the
+    dimension) times its steps where known (else 1000)."""
+    shape = getattr(job.problem.domain, "grid_shape", None)
+    points = float(np.prod(shape(job.resolution))) if shape is not None else float(job.resolution) ** job.problem.dim
+    steps = estimated_steps(job)
+    return points * float(steps if steps is not None else 1000)
 
 
 def _progress(total: int, done: int, enabled: bool) -> Any:

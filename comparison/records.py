@@ -24,7 +24,7 @@ RUN_COLUMNS = [
 ]
 EXTRA_RUN_COLUMNS = ["expected_order", "truth", "dx", "counters", "code_version", "output_times",
                      "repeats", "setup_s_min", "setup_s_max", "solve_s_min", "solve_s_max", "total_s_min", "total_s_max",
-                     "warmup_s"]
+                     "warmup_s", "concurrent_runs"]
 #: The timing columns a run's repeats give (see :data:`TIMING_SCHEMA`).
 TIMED_COLUMNS = ("setup_s", "solve_s", "total_s")
 #: What the timing columns of a run hold.
@@ -49,6 +49,8 @@ TIMING_SCHEMA = {
     "solve_s_min": "fastest solve of the repeats", "solve_s_max": "slowest solve of the repeats",
     "total_s_min": "fastest set-up + solve of the repeats", "total_s_max": "slowest set-up + solve of the repeats",
     "warmup_s": "seconds of the untimed warm-up run before the first timed repeat (None: none)",
+    "concurrent_runs": "runs the executor ran at the same time on this machine (1: alone; with more, each had "
+                       "a core of its own and one thread, and they shared the memory bandwidth)",
 }
 #: The ``values`` table: one row per run x output time x probe (and line sample).
 VALUE_COLUMNS = ["run_id", "t", "probe", "x", "y", "z", "value", "exact", "abs_error"]
@@ -121,6 +123,7 @@ class Job:
     line_samples: int = LINE_SAMPLES
     repeats: int = 1  # timed set-ups and solves (the medians are kept)
     warmup: bool = True  # one untimed warm-up per solver, problem and parameters in a process
+    concurrency: int = 1  # runs executing at the same time (the executor's workers on one machine); not in the key
 
     @property
     def params_json(self) -> str:
@@ -164,4 +167,5 @@ def with_repeat_columns(row: dict[str, Any]) -> dict[str, Any]:
             if out[f"{c}_{end}"] is None:
                 out[f"{c}_{end}"] = out.get(c)
     out.setdefault("warmup_s", None)
+    out.setdefault("concurrent_runs", None)
     return out

@@ -45,7 +45,8 @@ from typing import Any
 
 import pandas as pd
 
-from .harness import Study, run_study
+from .executors import check_executor
+from .harness import Batch, Study, concurrency, plan_study, run_batches
 from .jobs import check_timeout, make_jobs
 from .mms import manufactured
 from .problem import Problem
@@ -321,27 +322,34 @@ def run_study_file(spec: StudySpec, store: Store, executor: str = "serial", sche
     :func:`~comparison.harness.run_study`).
     """
     timeout = check_timeout(timeout)
+    check_executor(executor, workers, scheduler)
     runs, values = [], []
+    batches: list[Batch] = []
     for g in spec.groups:
         problem = spec.problem(g.problem)
         if g.times:
             problem = problem.with_(output_times=tuple(g.times))
-        if progress:
-            print(f"[{g.name}] {g.problem}: {', '.join(g.solvers)} at N = {', '.join(map(str, g.resolutions))}",
-                  file=sys.stderr)
         for solver in g.solvers:  # one solver at a time, so a bad parameter spoils only its own rows
             try:
-                s = run_study([problem], [solver], list(g.resolutions), _params_for(g, solver), executor=executor,
-                              store=store, scheduler=scheduler, timeout=timeout if timeout is not None else g.timeout,
-                              progress=progress, missing="record", workers=workers, force=force, repeats=repeats)
+                batches.append(plan_study([problem], [solver], list(g.resolutions), _params_for(g, solver),
+                                          store=store, scheduler=scheduler,
+                                          timeout=timeout if timeout is not None else g.timeout, missing="record",
+                                          force=force, repeats=repeats))
             except (ParameterError, StudyInputError) as exc:
                 failed = _failed_rows(problem.name, solver, g.resolutions, f"bad study input: {exc}")
                 for row in failed.to_dict("records"):  # kept, so that `heatbench report` shows them too
                     store.save(str(row["run_id"]), RunResult(row, []))
                 runs.append(failed)
-                continue
-            runs.append(s.runs)
-            values.append(s.values)
+    if progress:
+        todo = sum(len(b.todo) for b in batches)
+        print(f"[{spec.name}] {len(spec.groups)} groups, {sum(len(b.jobs) for b in batches)} runs, {todo} to run "
+              f"({executor}{'' if executor == 'serial' else f', {concurrency(executor, todo, workers, scheduler)} at once'})",
+              file=sys.stderr)
+    run_batches(batches, executor, workers=workers, scheduler=scheduler, progress=progress)  # one pool for them all
+    for b in batches:
+        s = b.study()
+        runs.append(s.runs)
+        values.append(s.values)
     r = _concat(runs, RUN_COLUMNS + EXTRA_RUN_COLUMNS).drop_duplicates("run_id")
     v = _concat(values, VALUE_COLUMNS + EXTRA_VALUE_COLUMNS).drop_duplicates()
     return Study(r, v, store, repeats)

@@ -85,12 +85,13 @@ from heatbench_toyplugin import ToyFD
 
 
 class Slow(ToyFD):
-    """N = 5 finishes at once; every other resolution sleeps for two minutes."""
+    """N = 7 and 9 sleep for two minutes; N = 11 (the pool starts the largest runs first) and 5 (the
+    warm-up's resolution) finish at once."""
 
     name = "slow-toy"
 
     def solve(self):
-        if self.x.size != 5:
+        if self.x.size in (7, 9):
             time.sleep(120)
         return super().solve()
 '''
@@ -124,7 +125,7 @@ def processes_with(marker: str) -> list[int]:
 
 def start_slow_study(tmp: Path, marker: str) -> tuple[subprocess.Popen, Path]:
     """``heatbench run`` with the process executor on four slow toy runs, in its own session;
-    returns once the first run (N = 5) is in the store."""
+    returns once the first run (N = 11: the pool starts the largest runs first) is in the store."""
     key, value = marker.split("=")
     env = {**os.environ, "PYTHONPATH": str(plugin_site(tmp)), key: value}
     db = tmp / "out" / "results.sqlite"
@@ -166,7 +167,7 @@ def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_pat
     assert len(lines) == 1 and "interrupted" in lines[0] and str(db) in lines[0], stderr
     with Store(db) as s:
         runs = s.runs()
-    assert list(runs["resolution"]) == [5] and list(runs["status"]) == ["ok"]
+    assert list(runs["resolution"]) == [11] and list(runs["status"]) == ["ok"]
     time.sleep(PARENT_POLL_S + 0.5)
     assert processes_with(marker) == []  # no worker, no resource tracker
 

@@ -315,3 +315,22 @@ def test_convergence_table_fits_the_median_over_seeds() -> None:
     conv = convergence_table(pd.DataFrame(rows))
     assert len(conv) == 1 and conv["label"].iloc[0] == "s, median of 3 seeds"
     assert abs(conv["alpha"].iloc[0] - 2.0) < 1e-12 and conv["verdict"].iloc[0] == "meets"
+
+
+def test_one_pool_runs_every_batch_largest_first_and_each_run_says_how_many_ran_at_once(tmp_path):
+    from comparison.harness import plan_study, run_batches, work_estimate
+
+    db = Store(tmp_path / "results.sqlite")
+    small = plan_study([toy_decay()], [ToyFD], [11, 21], store=db)
+    other = plan_study([toy_decay()], [ToyFD], [31], {"toy-fd": {"cfl": 0.3}}, store=db)
+    assert work_estimate(other.jobs[0]) > work_estimate(small.jobs[1]) > work_estimate(small.jobs[0])
+    run_batches([small, other], "process", workers=2)
+    runs = [small.study().runs, other.study().runs]
+    assert [list(r["resolution"]) for r in runs] == [[11, 21], [31]]  # each batch's rows in its own order
+    for r in runs:
+        assert (r["status"] == "ok").all() and (r["concurrent_runs"] == 2).all()
+    assert len(db) == 3  # every result written as it arrived
+    alone = run_study([toy_decay()], [ToyFD], [11, 21])
+    assert (alone.runs["concurrent_runs"] == 1).all()
+    # the same arithmetic in a worker: the values to the last bit
+    assert list(alone.runs["max_error"]) == list(runs[0]["max_error"])

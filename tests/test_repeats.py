@@ -206,5 +206,6 @@ class _FirstCallInWorker(ToyFD):
 def test_each_worker_process_warms_up_before_its_first_timed_run():
     study = run_study([toy_decay()], [_FirstCallInWorker], [11, 21], executor="process", workers=1)
     r = study.runs.set_index("resolution")
-    assert r.loc[11, "warmup_s"] >= 0.3 and pd.isna(r.loc[21, "warmup_s"])  # one worker: one warm-up
+    # one worker: one warm-up, before the run it took first (the pool starts the largest first)
+    assert r.loc[21, "warmup_s"] >= 0.3 and pd.isna(r.loc[11, "warmup_s"])
     assert (r["setup_s"] < 0.2).all()  # neither timed set-up paid the 0.3 s (ToyFD: microseconds; 0.2: a loaded machine)
