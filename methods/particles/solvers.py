@@ -139,6 +139,38 @@ def _time_dependent(f: Any, x: FloatArray, t_end: float) -> bool:
     return False
 
 
+def _split_columns(L: sparse.csr_matrix, free: npt.NDArray[np.intp],
+                   fixed: npt.NDArray[np.intp]) -> tuple[sparse.csr_matrix, sparse.csr_matrix]:
+    """``(L[free][:, free], L[free][:, fixed])`` from one copy of the free rows (scipy's fancy
+    indexing copies the rows once per product; a 3D operator of 10^6 particles is ~2 GB a copy)."""
+    L = sparse.csr_matrix(L)
+    n = L.shape[1]
+    rows = L if free.size == L.shape[0] and np.array_equal(free, np.arange(L.shape[0])) else L[free]
+    # a column's place among the free (>= 0) or the fixed (< 0: -1 - k)
+    where = np.full(n, -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
+    where[free] = np.arange(free.size)
+    where[fixed] = -1 - np.arange(fixed.size)
+    col = where[rows.indices]
+    on = col >= 0
+    before = np.zeros(rows.nnz + 1, dtype=np.int64)  # free entries before each entry
+    np.cumsum(on, out=before[1:])
+    counts = before[rows.indptr[1:]] - before[rows.indptr[:-1]]
+    del before
+    itype = rows.indices.dtype
+
+    def part(mask: npt.NDArray[np.bool_], cols: npt.NDArray[np.integer], per_row: npt.NDArray[np.int64],
+             width: int) -> sparse.csr_matrix:
+        indptr = np.zeros(rows.shape[0] + 1, dtype=itype)
+        np.cumsum(per_row, out=indptr[1:])
+        return sparse.csr_matrix((rows.data[mask], cols.astype(itype), indptr), shape=(rows.shape[0], width))
+
+    L_ff = part(on, col[on], counts, free.size)
+    off = ~on
+    del on
+    L_fd = part(off, -1 - col[off], np.diff(rows.indptr) - counts, fixed.size)
+    return L_ff, L_fd
+
+
 def _rows(M: sparse.spmatrix, scale: float | FloatArray) -> sparse.csr_matrix:
     """``diag(scale) M`` (a number: ``scale * M``)."""
     if np.isscalar(scale):
@@ -396,14 +428,15 @@ class ParticleSolver(Solver):
             assert k is not None
             b = fl.coefficient()
             if np.isscalar(k) and np.isscalar(rc):
-                L = sparse.csr_matrix((float(k) / float(rc)) * self.L_unit)  # type: ignore[arg-type]
+                scale = float(k) / float(rc)  # type: ignore[arg-type]
+                L = self.L_unit if scale == 1.0 else sparse.csr_matrix(scale * self.L_unit)
             else:
                 L = _rows(self.operator(k), 1.0 / rc)
             C = self.flux_matrix(k) if fb.m else None
             if C is not None and b.any():
                 L = sparse.csr_matrix(L + _rows(C @ sparse.diags(b) @ fb.select(), 1.0 / rc))
-            L_ff = sparse.csr_matrix(L[free][:, free])
-            L_fd = sparse.csr_matrix(L[free][:, fixed])
+            L_ff, L_fd = _split_columns(L, free, fixed)
+            del L  # (a copy, where it is not L_unit): the memory of a large 3D operator
             C_f = _rows(C, 1.0 / rc)[free] if C is not None else None
             self.counters["nnz"] = int(L_ff.nnz)
             rc_f = rc if np.isscalar(rc) else np.asarray(rc)[free]

@@ -1,0 +1,61 @@
+"""Compile the particle methods' numba kernels into numba's on-disk cache, once, at install.
+
+``make`` runs ``python -m methods.particles.warm`` right after ``pip install``: every kernel a
+particle run compiles on first use (the pair arrays, the CSR slots, the split Laplacian's
+product, the explicit Euler kernels in both layouts, the Gershgorin bound, the Lanczos update)
+is compiled here by tiny runs of every particle solver through the public API, so that the
+first study does not spend its first seconds compiling (about 8 s on a 2-core machine). The
+cache lives beside the modules (``cache=True``); a later process loads it in milliseconds.
+Without numba this does nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+#: (problem, resolution, parameters): 1D, 2D lattice (row-segment kernels), 2D jittered (CSR
+#: kernels), 3D; each with the step given (the Gershgorin check) and unset (Lanczos)
+CASES = (
+    ("slab-1d", 5, {}),
+    ("plate", 7, {}),
+    ("plate", 7, {"distribution": "irregular", "gamma": 0.25, "allow_unstable": True}),
+    ("cube-3d", 4, {}),
+)
+
+
+def compile_all() -> float:
+    """Set up and solve every registered particle solver on :data:`CASES` with the numba back end
+    (a short march); returns the seconds it took. A solver that refuses a case is passed over."""
+    from comparison import get_problem, get_solver, list_solvers
+    from methods.particles.integrators import numba_available
+    from methods.particles.solvers import ParticleSolver
+
+    if not numba_available():
+        return 0.0
+    start = time.perf_counter()
+    for name in list_solvers():
+        cls = get_solver(name)
+        if not issubclass(cls, ParticleSolver):
+            continue
+        for problem, n, params in CASES:
+            pr = get_problem(problem)
+            pr = pr.with_(output_times=(1e-3 * float(pr.output_times[0]),))
+            for dt in (None, 1e-9):
+                extra = {} if dt is None else {"dt": dt}
+                try:
+                    solver = cls()
+                    solver.setup(pr, n, backend="numba", **params, **extra)
+                    solver.solve()
+                except Exception:  # noqa: BLE001 - a case this solver does not take: nothing to compile
+                    continue
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    seconds = compile_all()
+    print(f"numba kernels compiled or loaded from the cache in {seconds:.1f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
