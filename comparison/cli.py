@@ -11,6 +11,7 @@ import json
 import math
 import os
 import sys
+import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -393,12 +394,14 @@ def cmd_run_all(args: argparse.Namespace) -> int:
     _check_steps(study_jobs(spec), args.force)
     _make_dir(out)
     with Store(out / "results.sqlite") as store, _interruptible(store.path):
+        start = time.perf_counter()
         study = run_study_file(spec, store, executor=args.executor, scheduler=args.scheduler,
                                progress=not args.no_progress, workers=args.workers, timeout=timeout,
                                force=args.force, repeats=_repeats(args))
+        ran = time.perf_counter()
         title = spec.title + (" (quick)" if args.quick else "")
         report = _write(out, study, title, spec.published, spec.problems, spec.intro, spec)
-    _print_summary(study, report)
+    _print_summary(study, report, (ran - start, time.perf_counter() - ran))
     return 0
 
 
@@ -467,9 +470,11 @@ def _located(stored: str | None) -> Path | None:
     return p if p.exists() else None
 
 
-def _print_summary(study: Study, report: Path) -> None:
+def _print_summary(study: Study, report: Path, seconds: tuple[float, float] | None = None) -> None:
+    """``N runs (k ok, ...); wrote REPORT``, with the seconds of the runs and of the report where given."""
     counts = study.runs["status"].value_counts().to_dict()
-    print(f"{len(study.runs)} runs ({', '.join(f'{v} {k}' for k, v in counts.items())}); wrote {report}")
+    took = f" (runs {seconds[0]:.0f} s, report {seconds[1]:.0f} s)" if seconds is not None else ""
+    print(f"{len(study.runs)} runs ({', '.join(f'{v} {k}' for k, v in counts.items())}); wrote {report}{took}")
 
 
 def _mpi_rank() -> int:
