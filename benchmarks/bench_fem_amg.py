@@ -11,11 +11,13 @@ GAMG; relative residual 1e-8, started from the previous step). Each size in a fr
    right-hand side from the same start (alternating chunks; target: step / bare <= 2), CG
    iterations, peak memory; growth of set-up, step and memory against the unknowns (linear:
    AMG's V-cycles cost O(n), the iterations stay bounded), all extrapolated to 10^6 unknowns;
-2. the largest size under ``mpiexec -n 2`` (``.venv/bin/mpiexec`` if present) against one
-   process: the step's speed-up (target >= 1.6 on 2 cores; a machine shared with other jobs
-   gives less).
+2. ``--mpi-size`` (64^3 cells, 2.7e5 unknowns: a size where a process's share of the work
+   outweighs the halo exchanges) under ``mpiexec -n 2`` (``.venv/bin/mpiexec`` if present)
+   against one process on the same problem: the step's speed-up (target >= 1.6 on 2 cores; a
+   machine shared with other jobs gives less; at 40^3, 6.9e4 unknowns, the exchanges and the
+   coarse AMG levels take a larger part).
 
-``python benchmarks/bench_fem_amg.py [--sizes 16,24,32,40] [--petsc "pc_type=gamg ..."]``.
+``python benchmarks/bench_fem_amg.py [--sizes 16,24,32,40] [--mpi-size 64] [--petsc "pc_type=gamg ..."]``.
 """
 
 from __future__ import annotations
@@ -126,6 +128,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="16,24,32,40")
     parser.add_argument("--petsc", default=None, help="PETSc options over the defaults, e.g. 'pc_type=gamg'")
+    parser.add_argument("--mpi-size", type=int, default=64, help="cells per edge of the mpiexec -n 2 comparison")
     parser.add_argument("--point", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.point is not None:
@@ -158,14 +161,16 @@ def main() -> None:
         figures[f"extrapolated_1e6[{key}]"] = history.extrapolate(n, values, 1e6)
     print(f"   extrapolated to 1e6 unknowns: set-up {figures['extrapolated_1e6[setup_s]']:.1f} s, step "
           f"{figures['extrapolated_1e6[step_s]']:.2f} s, peak {figures['extrapolated_1e6[peak_mib]'] / 1024:.2f} GiB")
-    largest = sizes[-1]
+    size = args.mpi_size
     try:
-        two = _run(largest, args.petsc, processes=2)
-        speedup = rows[-1]["step_s"] / two["step_s"]
-        print(f"   mpiexec -n 2 at {largest}^3: step {two['step_s'] * 1e3:.2f} ms against {rows[-1]['step_s'] * 1e3:.2f} ms "
-              f"on one process -> speed-up {speedup:.2f} (target >= 1.6): {history.verdict(-speedup, at_most=-1.6)}; "
-              f"set-up {two['setup_s']:.2f} s against {rows[-1]['setup_s']:.2f} s")
+        one = next((r for r in rows if r["N"] == size), None) or _run(size, args.petsc)
+        two = _run(size, args.petsc, processes=2)
+        speedup = one["step_s"] / two["step_s"]
+        print(f"   mpiexec -n 2 at {size}^3 ({one['dofs']} unknowns): step {two['step_s'] * 1e3:.2f} ms against "
+              f"{one['step_s'] * 1e3:.2f} ms on one process -> speed-up {speedup:.2f} (target >= 1.6): "
+              f"{history.verdict(-speedup, at_most=-1.6)}; set-up {two['setup_s']:.2f} s against {one['setup_s']:.2f} s")
         figures["mpi2_speedup"] = speedup
+        figures["mpi2_unknowns"] = one["dofs"]
     except (RuntimeError, subprocess.TimeoutExpired, ValueError) as err:
         print(f"   mpiexec -n 2: not measured ({err})")
     history.keep("fem_amg", figures)
