@@ -18,8 +18,10 @@ in a canonical order; on a regular grid it splits each grid cell in two. VTU fil
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,10 +76,8 @@ def triangulate(points: npt.ArrayLike, *, inside: Any = None,
     Edelsbrunner, Kirkpatrick & Seidel, IEEE Trans. Inf. Theory 29 (1983) 551: with a radius of
     about twice the spacing it keeps a point set's own triangles and drops the bridges).
     """
-    from scipy.spatial import Delaunay
-
-    p = np.asarray(points, dtype=float).reshape(2, -1).T
-    tri = Delaunay(p, qhull_options="Qbb Qc Qz Q12").simplices.astype(np.int64)
+    p = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(2, -1).T)
+    tri = _delaunay(p)
     a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
     area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
     scale = np.ptp(p, axis=0).prod() / max(len(p), 1)
@@ -95,6 +95,29 @@ def triangulate(points: npt.ArrayLike, *, inside: Any = None,
     # a canonical order, so the files do not depend on Qhull's internal order
     tri = np.sort(tri, axis=1)
     return tri[np.lexsort(tri.T[::-1])]
+
+
+#: Delaunay triangulations kept for their point sets (a report draws each run's points several times:
+#: its field, its error, its VTU file), at most :data:`_KEEP` of them, the oldest dropped first.
+_DELAUNAY: OrderedDict[bytes, npt.NDArray[np.int64]] = OrderedDict()
+_KEEP = 64
+
+
+def _delaunay(p: FloatArray) -> npt.NDArray[np.int64]:
+    """The simplices of Qhull's Delaunay triangulation of the points ``p`` (n, 2), computed once per
+    point set (the same points give the same triangles: Qhull is deterministic)."""
+    from scipy.spatial import Delaunay
+
+    key = hashlib.blake2b(p.tobytes(), digest_size=20).digest() + str(p.shape).encode()
+    if key in _DELAUNAY:
+        _DELAUNAY.move_to_end(key)
+        return _DELAUNAY[key]
+    tri = Delaunay(p, qhull_options="Qbb Qc Qz Q12").simplices.astype(np.int64)
+    tri.flags.writeable = False  # shared by every caller
+    _DELAUNAY[key] = tri
+    if len(_DELAUNAY) > _KEEP:
+        _DELAUNAY.popitem(last=False)
+    return tri
 
 
 def _limits(panel: Panel) -> tuple[float, float]:

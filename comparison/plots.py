@@ -1,12 +1,22 @@
 """Figures of a study (matplotlib, off-screen): profiles along lines, error against resolution
-(convergence) and against CPU time (work-precision), errors along 1D domains."""
+(convergence) and against CPU time (work-precision), errors along 1D domains.
+
+A report draws its figures through :class:`Drawings`: each one in a small pool of worker
+processes (:func:`workers`: two where the machine has two cores or more), or at once in this
+process where it has one. A figure depends only on its arguments, so the files are the same
+either way.
+"""
 
 from __future__ import annotations
 
+import atexit
 import math
-from collections.abc import Iterable
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -32,11 +42,22 @@ class Style:
 def palette(names: Iterable[str] = ()) -> dict[str, Style]:
     """A distinct style per solver: every registered one (plugins included) by its place in the
     sorted names, then the other ``names`` (unregistered), sorted, after them."""
-    from .registry import list_solvers
-
-    registered = list_solvers()
+    registered = _registered()
     others = sorted(set(names) - set(registered))
     return {name: Style(_colour(i), MARKERS[i % len(MARKERS)]) for i, name in enumerate([*registered, *others])}
+
+
+#: The registered solvers of the process that asked for a figure (set in a worker, see :class:`_Context`).
+_REGISTERED: tuple[str, ...] | None = None
+
+
+def _registered() -> list[str]:
+    """The registered solvers' names: this process's, or, in a worker, those of the process it draws for."""
+    if _REGISTERED is not None:
+        return list(_REGISTERED)
+    from .registry import list_solvers
+
+    return list(list_solvers())
 
 
 def _colour(i: int) -> str:
@@ -100,7 +121,7 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
     times = sorted(curves["t"].unique())
     ncol = min(len(times), 3)
     nrow = math.ceil(len(times) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.9 * nrow), squeeze=False)
     for ax, t in zip(axes.flat, times):
         at = curves[curves["t"] == t]
         ex = at.drop_duplicates("s").sort_values("s")
@@ -116,6 +137,7 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
         ax.set_ylabel(f"T {unit}".strip())
     for ax in list(axes.flat)[len(times):]:
         ax.set_visible(False)
+    share_x(axes)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), frameon=False,
                bbox_to_anchor=(0.5, -0.02 - 0.03 * math.ceil(len(labels) / 4)))
@@ -124,6 +146,29 @@ def profile_figure(problem: str, line: str, curves: pd.DataFrame, path: Path, un
     out = save(fig, path)
     plt.close(fig)
     return out
+
+
+def share_x(axes: np.ndarray) -> None:
+    """What ``plt.subplots(..., sharex=True)`` shows, on a grid of linear axes drawn unlinked: one x range
+    on every panel (the union of their data, widened by the margins as autoscaling does) and x tick
+    labels on the bottom row only.
+
+    Linked axes pass every change of limits on to each other, which costs time quadratic in the
+    panels (seconds for a grid of 80); set once, after the data, the limits cost nothing.
+    """
+    import matplotlib as mpl
+
+    flat = list(np.asarray(axes).flat)
+    ends = [v for ax in flat for v in ax.dataLim.intervalx if np.isfinite(v)]
+    if ends:
+        x0, x1 = flat[0].xaxis.get_major_locator().nonsingular(min(ends), max(ends))
+        pad = mpl.rcParams["axes.xmargin"] * (x1 - x0)
+        for ax in flat:
+            ax.set_xlim(x0 - pad, x1 + pad)
+    for ax in flat:
+        if not ax.get_subplotspec().is_last_row():
+            ax.xaxis.set_tick_params(which="both", labelbottom=False)
+            ax.xaxis.offsetText.set_visible(False)
 
 
 def readable_log_axis(ax, axis: str = "both") -> None:
@@ -272,7 +317,7 @@ def error_profile_figure(problem: str, curves: pd.DataFrame, path: Path, unit: s
     labels = list(dict.fromkeys(curves["label"]))
     ncol = min(3, len(labels))
     nrow = math.ceil(len(labels) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.5 * nrow), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 2.5 * nrow), squeeze=False)
     st = styles(list(zip(curves["label"], curves["solver"])))
     for ax, label in zip(axes.flat, labels):
         c = curves[curves["label"] == label].sort_values("x")
@@ -284,8 +329,110 @@ def error_profile_figure(problem: str, curves: pd.DataFrame, path: Path, unit: s
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
     for ax in list(axes.flat)[len(labels):]:
         ax.set_visible(False)
+    share_x(axes)
     fig.suptitle(title or f"{problem}: error on each method's points")
     fig.tight_layout()
     out = save(fig, path)
     plt.close(fig)
     return out
+
+
+# -- drawing in worker processes ------------------------------------------------------------
+#: The environment variable that sets the number of drawing processes (0 or 1: draw in this process).
+WORKERS_ENV = "HEATBENCH_FIGURE_WORKERS"
+_POOL: Executor | None = None
+
+
+def workers() -> int:
+    """How many worker processes draw figures: ``HEATBENCH_FIGURE_WORKERS`` where it is set, else two,
+    never more than the cores this process may use; 1 or fewer: the figures are drawn in this process."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count() or 1
+    wanted = os.environ.get(WORKERS_ENV, "").strip()
+    return min(int(wanted), usable) if wanted.isdigit() else min(2, usable)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What a figure drawn in a worker needs of the process that asked for it: the working directory
+    (relative paths), the ``HEATBENCH_*`` environment (the fields' back end) and the registered
+    solvers (the palette: a solver registered at run time, as a plugin of a test, keeps its colour)."""
+
+    cwd: str
+    env: tuple[tuple[str, str], ...]
+    solvers: tuple[str, ...]
+
+    @classmethod
+    def here(cls) -> _Context:
+        env = tuple(sorted((k, v) for k, v in os.environ.items() if k.startswith("HEATBENCH_")))
+        return cls(os.getcwd(), env, tuple(_registered()))
+
+    def enter(self) -> None:
+        global _REGISTERED
+        os.chdir(self.cwd)
+        for k in [k for k in os.environ if k.startswith("HEATBENCH_")]:
+            del os.environ[k]
+        os.environ.update(self.env)
+        _REGISTERED = self.solvers
+
+
+def _draw_in(context: _Context, fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    """A worker's task: ``fn(*args, **kwargs)`` in the asking process's ``context``."""
+    context.enter()
+    return fn(*args, **kwargs)
+
+
+def _warm() -> None:
+    """A new worker's first step: the imports every figure needs, while the report computes its tables."""
+    pyplot()
+
+
+def _pool() -> Executor:
+    """The drawing processes, started once (``spawn``: nothing of this process's state is copied) and
+    shared by every report of this process; they end with it."""
+    global _POOL
+    if _POOL is None:
+        import multiprocessing
+
+        _POOL = ProcessPoolExecutor(workers(), mp_context=multiprocessing.get_context("spawn"), initializer=_warm)
+        atexit.register(_POOL.shutdown)
+    return _POOL
+
+
+class Drawings:
+    """The figures of a report being drawn.
+
+    :meth:`submit` hands a figure function and its arguments to the drawing processes
+    (:func:`workers`), or calls it at once where there are none; :meth:`wait` returns when every
+    figure is written (and raises the first figure's error, as drawing here would have).
+
+    Examples
+    --------
+    >>> drawings = Drawings()
+    >>> done = drawings.submit(convergence_figure, "slab", table, out / "slab.png")  # doctest: +SKIP
+    >>> drawings.wait()  # doctest: +SKIP
+    """
+
+    def __init__(self) -> None:
+        self._futures: list[Future] = []
+        self._parallel = workers() > 1
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
+        """Draw ``fn(*args, **kwargs)``; the future holds what it returns."""
+        if self._parallel:
+            future = _pool().submit(_draw_in, _Context.here(), fn, args, kwargs)
+        else:
+            future = Future()
+            try:
+                future.set_result(fn(*args, **kwargs))
+            except Exception as exc:  # raised by wait(), as from a worker
+                future.set_exception(exc)
+        self._futures.append(future)
+        return future
+
+    def wait(self) -> None:
+        """Return once every figure submitted is drawn; raise the first error in the order submitted."""
+        for future in self._futures:
+            future.result()

@@ -376,11 +376,14 @@ def write_report(
     if intro:
         blocks.append(Text(intro))
     blocks += _summary(runs, conv, temporal, sections)
+    drawings = plots.Drawings()
     for problem, (pr, pv, pw, scale, cost, error) in sections.items():
         pc = conv[conv["problem"] == problem] if not conv.empty else conv
         pt = temporal[temporal["problem"] == problem] if temporal is not None and "problem" in temporal else None
-        blocks += _problem_section(out, problem, pr, pv, pc, pt, pw, scale, cost, error, published, figures, store)
+        blocks += _problem_section(out, problem, pr, pv, pc, pt, pw, scale, cost, error, published,
+                                   drawings if figures else None, store)
     blocks += _machine_section(runs)
+    drawings.wait()  # the page holds the PNGs
     path = out / filename
     path.write_text(markdown(blocks))
     if html:
@@ -509,7 +512,8 @@ def _summary(runs: pd.DataFrame, conv: pd.DataFrame, temporal: pd.DataFrame | No
 # -- one problem ------------------------------------------------------------------------------
 def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame, conv: pd.DataFrame,
                      temporal: pd.DataFrame | None, wp: pd.DataFrame, scale: Scale, cost: pd.DataFrame, error: str,
-                     published: pd.DataFrame | None, figures: bool, store: Any) -> list[Block]:
+                     published: pd.DataFrame | None, drawings: plots.Drawings | None, store: Any) -> list[Block]:
+    """One problem's section; its figures go to ``drawings`` (None: no figures)."""
     truth = runs["truth"].dropna()
     blocks: list[Block] = [Heading(2, problem)]
     if len(truth):
@@ -529,8 +533,8 @@ def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.Dat
         blocks += _cost_section(cost, scale, error)
     if pub is not None and (pub["quantity"] == "cpu_time").any():
         blocks += _published_cpu(pub[pub["quantity"] == "cpu_time"], runs)
-    if figures:
-        blocks += _figures(out, problem, runs, values, wp, scale, error, store)
+    if drawings is not None:
+        blocks += _figures(out, problem, runs, values, wp, scale, error, store, drawings)
     return blocks
 
 
@@ -693,7 +697,8 @@ _SYMBOL = {"o": "circle", "s": "square", "D": "diamond", "^": "triangle-up", "v"
 
 
 def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame, wp: pd.DataFrame, scale: Scale,
-             error: str, store: Any) -> list[Block]:
+             error: str, store: Any, drawings: plots.Drawings) -> list[Block]:
+    """A problem's figures, handed to ``drawings``, and their blocks."""
     blocks: list[Block] = []
     ok = runs[runs["status"] == "ok"]
     if ok.empty:
@@ -704,14 +709,14 @@ def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame, 
         seeds = seed_medians(ok.assign(output_times=ok["output_times"].fillna("")), error, by=("output_times",))
         seeds = seeds[seeds["label"].isin(conv["label"])]
         name = f"{_slug(problem)}_convergence.png"
-        plots.convergence_figure(problem, seeds, out / name, error)
+        drawings.submit(plots.convergence_figure, problem, seeds, out / name, error)
         plot = loglog_plot(_curves(conv, "dx", error), f"{problem}: convergence", "spacing dx",
                            f"{_words(error)} at the final time")
         blocks.append(Figure(out / name, f"{problem} convergence", plot))
     if not wp.empty and (wp["total_s"] > 0).any():
         tols = {f"{_tol_name(r)} S": r * scale.value for r in TOLERANCES} if math.isfinite(scale.value) else {}
         name = f"{_slug(problem)}_work_precision.png"
-        plots.work_precision_figure(problem, wp, out / name, error, tolerances=tols)
+        drawings.submit(plots.work_precision_figure, problem, wp, out / name, error, tolerances=tols)
         plot = loglog_plot(_curves(wp, "total_s", error), f"{problem}: work-precision",
                            "CPU time: set-up + solve (s)", f"{_words(error)} at the final time", hlines=tols)
         blocks.append(Figure(out / name, f"{problem} work-precision", plot))
@@ -720,14 +725,15 @@ def _figures(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame, 
     lv = values[(values["kind"] == "line") & values["run_id"].isin(finest["run_id"])]
     for line, g in lv.groupby("probe", sort=False):
         name = f"{_slug(problem)}_profile_{_slug(line)}.png"
-        plots.profile_figure(problem, line, g.assign(label=g["label"] + " N=" + g["resolution"].astype(str)), out / name)
+        drawings.submit(plots.profile_figure, problem, line,
+                        g.assign(label=g["label"] + " N=" + g["resolution"].astype(str)), out / name)
         blocks.append(Figure(out / name, f"{problem} along {line}"))
     if store is not None:
-        blocks += _error_maps(out, problem, finest, store)
+        blocks += _error_maps(out, problem, finest, store, drawings)
     return blocks
 
 
-def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any) -> list[Block]:
+def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any, drawings: plots.Drawings) -> list[Block]:
     """The error at the final time on each method's own points: a map in 2D, a curve in 1D."""
     maps = []
     for r in finest.itertuples():
@@ -746,7 +752,7 @@ def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any) -> li
         curves = pd.concat([pd.DataFrame({"label": f"{r.label} N={r.resolution}", "solver": r.solver, "x": p[0],
                                           "error": err}) for r, p, err in maps], ignore_index=True)
         name = f"{_slug(problem)}_errors.png"
-        plots.error_profile_figure(problem, curves, out / name, title=f"{problem}: error at t = {t_end:g}")
+        drawings.submit(plots.error_profile_figure, problem, curves, out / name, title=f"{problem}: error at t = {t_end:g}")
         return [Figure(out / name, f"{problem}: error at t = {t_end:g} on each method's points")]
     if dim != 2:
         return [Text(f"(No error maps: {dim}D fields.)")]
@@ -760,8 +766,8 @@ def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any) -> li
         panels.append(Panel(p, err, f"{r.label} N={r.resolution}\nmax |e| = {np.nanmax(np.abs(err)):.2e}",
                             "T_h - T", symmetric=True, levels=0, robust=True, triangles=tri))
     name = f"{_slug(problem)}_error_maps.png"
-    contour_figure(panels, out / name, ncols=min(3, len(panels)), title=f"{problem}: error at t = {t_end:g}",
-                   backend="matplotlib", axis_unit="")
+    drawings.submit(contour_figure, panels, out / name, ncols=min(3, len(panels)),
+                    title=f"{problem}: error at t = {t_end:g}", backend="matplotlib", axis_unit="")
     note = [] if len(maps) <= MAX_MAPS else [Text(f"(The first {MAX_MAPS} of {len(maps)} error maps.)")]
     how = "the domain's own test" if inside is not None else "an alpha shape of radius 2 dx"
     return [Figure(out / name, f"{problem}: error at t = {t_end:g} on each method's own points (triangles outside "

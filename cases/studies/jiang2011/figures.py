@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from comparison import plots
-from comparison.fields import Panel, contour_figure, write_vtu
+from comparison.fields import Panel, contour_figure, triangulate, write_vtu
 from comparison.query import RunQuery, finest
 
 from .tables import MIXED, MIXED_TIMES, PAPER_N, T1_TIMES, field_runs, has_times, irregular, regular
@@ -162,46 +163,60 @@ def _mixed_curves(ax: Any, ax_err: Any, c: pd.DataFrame, solver: str, k: int, ex
 # == Figures 4 and 5: fields ====================================================================
 @dataclass(frozen=True)
 class FieldFigures:
-    """The field figures of one problem: ``(file name, alt text)`` each, and the back end that drew them."""
+    """The field figures of one problem: ``(file name, alt text)`` each, and the drawings of them."""
 
     images: list[tuple[str, str]] = field(default_factory=list)
-    backend: str | None = None
+    #: the figures being drawn (:func:`comparison.fields.contour_figure`'s results)
+    drawn: tuple[Future, ...] = ()
     #: whether the figure of every method was left out (the quick study draws FO-SSPH only)
     quick: bool = False
 
+    @property
+    def backend(self) -> str | None:
+        """The back end that drew the first figure (None: no figure); waits for it to be drawn."""
+        return self.drawn[0].result().backend if self.drawn else None
+
 
 def field_figures(q: RunQuery, out: Path, problem: str, times: Sequence[float], n: int, unit: str, figname: str,
-                  caption: str, every_method: bool = True) -> FieldFigures:
-    """FO-SSPH's field and error at every time of ``times``; then every method's field and error at t = 0.1."""
+                  caption: str, every_method: bool = True, drawings: plots.Drawings | None = None) -> FieldFigures:
+    """FO-SSPH's field and error at every time of ``times``; then every method's field and error at t = 0.1.
+
+    The figures go to ``drawings`` (None: drawn here, at once)."""
+    drawings = drawings or plots.Drawings()
     axis_unit = "m" if problem == "plate" else "-"
     bar, ebar = f"T {unit}".strip(), f"T - T_exact {unit}".strip()
-    images, backends = [], []
+    images, drawn = [], []
     f = _fields_with(q, problem, times, "fo-ssph", n)
     if f is not None:
-        panels = [Panel(f["points"], _at(f, t, "values"), f"fo-ssph N = {n}, t = {t:g}", bar) for t in times]
-        panels += [_error_panel(f, t, f"fo-ssph - exact, t = {t:g}", ebar) for t in times]
-        r = contour_figure(panels, out / f"{figname}_fo-ssph.png", ncols=len(times), title=f"{problem}: {caption}",
-                           axis_unit=axis_unit)
-        images.append((r.path.name, f"{problem} FO-SSPH fields"))
-        backends.append(r.backend)
+        tri = triangulate(f["points"])
+        panels = [Panel(f["points"], _at(f, t, "values"), f"fo-ssph N = {n}, t = {t:g}", bar, triangles=tri)
+                  for t in times]
+        panels += [_error_panel(f, t, f"fo-ssph - exact, t = {t:g}", ebar, tri) for t in times]
+        name = f"{figname}_fo-ssph.png"
+        drawn.append(drawings.submit(contour_figure, panels, out / name, ncols=len(times),
+                                     title=f"{problem}: {caption}", axis_unit=axis_unit))
+        images.append((name, f"{problem} FO-SSPH fields"))
     t_err = 0.1
     panels = []
     for solver in q.solvers(problem) if every_method else ():
         f = _fields_with(q, problem, [t_err], solver, n)
         if f is not None:
-            panels += [Panel(f["points"], _at(f, t_err, "values"), f"{solver}, N = {n}, t = {t_err:g}", bar),
-                       _error_panel(f, t_err, f"{solver} - exact, t = {t_err:g}", ebar)]
+            tri = triangulate(f["points"])
+            panels += [Panel(f["points"], _at(f, t_err, "values"), f"{solver}, N = {n}, t = {t_err:g}", bar,
+                             triangles=tri),
+                       _error_panel(f, t_err, f"{solver} - exact, t = {t_err:g}", ebar, tri)]
     if panels:
-        r = contour_figure(panels, out / f"{figname}_methods.png", ncols=4, axis_unit=axis_unit,
-                           title=f"{problem}: every method's field and error at t = {t_err:g}, N = {n}")
-        images.append((r.path.name, f"{problem} every method"))
-        backends.append(r.backend)
-    return FieldFigures(images, backends[0] if backends else None, quick=not panels and not every_method)
+        name = f"{figname}_methods.png"
+        drawn.append(drawings.submit(contour_figure, panels, out / name, ncols=4, axis_unit=axis_unit,
+                                     title=f"{problem}: every method's field and error at t = {t_err:g}, N = {n}"))
+        images.append((name, f"{problem} every method"))
+    return FieldFigures(images, tuple(drawn), quick=not panels and not every_method)
 
 
-def _error_panel(f: Mapping[str, np.ndarray], t: float, title: str, bar: str) -> Panel:
+def _error_panel(f: Mapping[str, np.ndarray], t: float, title: str, bar: str,
+                 triangles: np.ndarray | None = None) -> Panel:
     return Panel(f["points"], _at(f, t, "values") - _at(f, t, "exact"), title, bar, symmetric=True, levels=0,
-                 robust=True)
+                 robust=True, triangles=triangles)
 
 
 def _fields_with(q: RunQuery, problem: str, times: Sequence[float], solver: str, n: int) -> dict[str, np.ndarray] | None:

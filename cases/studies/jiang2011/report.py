@@ -25,14 +25,16 @@ import dataclasses
 import json
 import os
 import platform
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-from comparison import metrics
+from comparison import metrics, plots
 from comparison.checks import Check, checks_frame
 from comparison.query import RunQuery, finest
 from comparison.registry import get_problem, register_report
@@ -89,16 +91,19 @@ def write(out: Path, study: Study, spec: StudySpec) -> Path:
     space = tables.convergence(b) if not b.runs.empty else pd.DataFrame()
     temporal = tables.temporal(beyond)
     matched = tables.table3_matched(q, b, published)
+    drawings = plots.Drawings()
     body = [*_table1_section(t1, fit), *_figure2_section(q, out), *_figure3_section(q, out, errors),
-            *_figure4_section(q, out, quick), *_table2_section(q, t2, published, out), *_figure5_section(q, out, quick),
+            *_figure4_section(q, out, quick, drawings), *_table2_section(q, t2, published, out),
+            *_figure5_section(q, out, quick, drawings),
             *_table3_section(tables.table3(q, published), q, out), *_table3_matched_section(matched, out),
             *_figures6_7_section(q, out, steady),
-            *_space_section(space, out, _problems(b) if not b.runs.empty else []), *_cost_section(beyond, out),
-            *_temporal_section(temporal, out),
-            *_convergence_section(conv, out, _problems(q), quick), *_fields_section(q, out)]
+            *_space_section(space, out, _problems(b) if not b.runs.empty else [], drawings),
+            *_cost_section(beyond, out), *_temporal_section(temporal, out),
+            *_convergence_section(conv, out, _problems(q), quick, drawings), *_fields_section(q, out)]
     checks_frame(checks).to_csv(out / "checks.csv", index=False, float_format="%.10g")
+    drawings.wait()  # the page made of report.md holds the PNGs
     lines = (_head(spec, quick) + _summary(checks, q, quick, tol, tables.plate_early(t2), conv, space, temporal, b.runs)
-             + body)
+             + _resolved(body))
     path = out / "report.md"
     path.write_text("\n".join(lines).rstrip() + "\n")
     return path
@@ -133,6 +138,18 @@ def _csv(df: pd.DataFrame, path: Path, float_format: str = "%.10g") -> None:
 
 def _img(name: str, alt: str) -> Lines:
     return [f"![{alt}]({name})", ""]
+
+
+@dataclass(frozen=True)
+class _Later:
+    """Lines that tell how figures still being drawn came out: made by ``make()`` once they are."""
+
+    make: Callable[[], Lines]
+
+
+def _resolved(body: Sequence[str | _Later]) -> Lines:
+    """The lines of ``body``, each :class:`_Later` made in its place (call once the figures are drawn)."""
+    return [line for item in body for line in (item.make() if isinstance(item, _Later) else [item])]
 
 
 # == head and summary =============================================================================
@@ -334,21 +351,22 @@ def _figure3_section(q: RunQuery, out: Path, errors: pd.DataFrame) -> Lines:
                     md_table(["problem", "solver", "N"] + [f"t = {t:g}" for t in MIXED_TIMES], rows), ""]
 
 
-def _figure4_section(q: RunQuery, out: Path, quick: bool) -> Lines:
-    lines = ["## Figure 4: temperature fields with mixed boundary conditions", ""]
+def _figure4_section(q: RunQuery, out: Path, quick: bool, drawings: plots.Drawings) -> list[str | _Later]:
+    lines: list[str | _Later] = ["## Figure 4: temperature fields with mixed boundary conditions", ""]
     for problem, _, caption in MIXED:
         n = finest(q.select(problem), PAPER_N[problem])
         if n is None:
             lines += [f"`{problem}`: no run finished.", ""]
             continue
         lines += [f"### `{problem}` ({caption.split(',')[0]}), N = {n}", ""]
-        lines += _fields_lines(figures.field_figures(q, out, problem, MIXED_TIMES, n, "(-)", f"fig4_{problem}",
-                                                     f"FO-SSPH and its error, N = {n}", every_method=not quick))
+        drawn = figures.field_figures(q, out, problem, MIXED_TIMES, n, "(-)", f"fig4_{problem}",
+                                      f"FO-SSPH and its error, N = {n}", every_method=not quick, drawings=drawings)
+        lines.append(_Later(partial(_fields_lines, drawn)))
     return lines
 
 
 def _fields_lines(drawn: figures.FieldFigures) -> Lines:
-    """The back end's note, the field figures, and what the quick study leaves out."""
+    """The back end's note (once the figures are drawn), the field figures, and what the quick study leaves out."""
     backend = "pyvista (VTK, off-screen)" if drawn.backend == "pyvista" else "matplotlib"
     lines = [text("fields-rendered", backend=backend), ""] if drawn.backend else []
     for name, alt in drawn.images:
@@ -377,14 +395,14 @@ def _table2_section(q: RunQuery, t2: pd.DataFrame, published: pd.DataFrame | Non
     return lines
 
 
-def _figure5_section(q: RunQuery, out: Path, quick: bool) -> Lines:
+def _figure5_section(q: RunQuery, out: Path, quick: bool, drawings: plots.Drawings) -> list[str | _Later]:
     lines = ["## Figure 5: plate temperature fields", ""]
     n = finest(q.select("plate", has_time=0.001), PAPER_N["plate"])
     if n is None:
         return lines + ["No plate run finished.", ""]
     drawn = figures.field_figures(q, out, "plate", (0.01, 0.05, 0.1, 0.5), n, "(degC)", "fig5_plate",
-                                  f"FO-SSPH and its error, N = {n}", every_method=not quick)
-    return lines + [text("figure5", n=n), ""] + _fields_lines(drawn)
+                                  f"FO-SSPH and its error, N = {n}", every_method=not quick, drawings=drawings)
+    return [*lines, text("figure5", n=n), "", _Later(partial(_fields_lines, drawn))]
 
 
 # == Table 3 ======================================================================================
@@ -423,14 +441,14 @@ def _table3_matched_section(t: pd.DataFrame, out: Path) -> Lines:
                               "ours / ours fo-ssph", "paper / paper FO-SSPH"], rows), ""]
 
 
-def _space_section(space: pd.DataFrame, out: Path, problems: Sequence[str]) -> Lines:
+def _space_section(space: pd.DataFrame, out: Path, problems: Sequence[str], drawings: plots.Drawings) -> Lines:
     lines = ["## Beyond the paper: time-converged spatial orders", ""]
     if space.empty:
         return lines + ["No time-converged runs in this study.", ""]
     lines += [text("beyond-space"), ""]
     _csv(tables.convergence_printed(space), out / "convergence_time_converged.csv")
     shown = [p for p in problems if (space["problem"] == p).any()]
-    figures.convergence_grid(space, shown, out / "convergence_time_converged.png", "convergence")
+    drawings.submit(figures.convergence_grid, space, shown, out / "convergence_time_converged.png", "convergence")
     lines += _img("convergence_time_converged.png", "time-converged convergence of every solver on every problem")
     for problem in shown:
         lines += [f"### `{problem}` (time-converged)", "", _order_table(space[space["problem"] == problem]), ""]
@@ -572,19 +590,20 @@ def _reference(q: RunQuery, problems: Sequence[str]) -> str:
 
 
 # == convergence and fields =======================================================================
-def _convergence_section(conv: pd.DataFrame, out: Path, problems: Sequence[str], quick: bool) -> Lines:
+def _convergence_section(conv: pd.DataFrame, out: Path, problems: Sequence[str], quick: bool,
+                         drawings: plots.Drawings) -> Lines:
     lines = ["## Beyond the paper: convergence and work-precision at the paper's time steps", ""]
     if conv.empty:
         return lines + ["No finished runs.", ""]
     lines += [text("convergence"), ""]
     _csv(tables.convergence_printed(conv), out / "convergence_all.csv")
     shown = [p for p in problems if (conv["problem"] == p).any()]
-    figures.convergence_grid(conv, shown, out / "convergence.png", "convergence")
+    drawings.submit(figures.convergence_grid, conv, shown, out / "convergence.png", "convergence")
     lines += _img("convergence.png", "convergence of every solver on every problem")
     if quick:  # two resolutions and sub-second runs: the timings say little
         lines += [text("convergence-quick"), ""]
     else:
-        figures.convergence_grid(conv, shown, out / "work_precision.png", "work-precision")
+        drawings.submit(figures.convergence_grid, conv, shown, out / "work_precision.png", "work-precision")
         lines += _img("work_precision.png", "work-precision of every solver on every problem")
     for problem in shown:
         lines += [f"### `{problem}`", "", _order_table(conv[conv["problem"] == problem]), ""]
