@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import sparse
 from support import observed_order, run
 
 from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, get_problem, get_solver
@@ -227,3 +228,30 @@ def test_laplacian_form_solvers_with_k_of_T(name: str) -> None:
     sol = run(name, problem, 41, dt=None).solution
     err = np.abs(sol.at(2.0) - problem.info["steady"](sol.points)).max()
     assert err < 2e-3  # measured 3e-5 - 4e-5 with dt = 1e-5: all three are second order on regular particles
+
+
+@pytest.mark.parametrize("in_place", [False, True])
+def test_the_free_and_fixed_blocks_are_scipys_to_the_last_bit(in_place: bool) -> None:
+    """The semi-discrete system's blocks (one compiled pass, optionally over the operator's own
+    arrays) hold the entries of scipy's L[free][:, free] and L[free][:, fixed] in the same order:
+    the same sums in every product."""
+    from methods.particles.solvers import _split_columns
+
+    for name, problem, N in (("fo-ssph", "cube-3d", 7), ("sph-brookshaw", "mixed-2d-neumann", 11)):
+        s = get_solver(name)()
+        s.setup(get_problem(problem), N)
+        L = s.L_unit
+        want = (sparse.csr_matrix(L[s.free][:, s.free]), sparse.csr_matrix(L[s.free][:, s.fixed]))
+        got = _split_columns(L.copy(), s.free, s.fixed, in_place=in_place)
+        for a, b in zip(want, got):
+            assert a.shape == b.shape and np.array_equal(a.indptr, b.indptr)
+            assert np.array_equal(a.indices, b.indices) and np.array_equal(a.data, b.data)
+        assert s.fixed.size and got[1].nnz  # the test has Dirichlet particles to split off
+
+
+def test_a_linear_split_run_lets_go_of_its_unit_operator_and_builds_it_again_on_demand() -> None:
+    s = get_solver("fo-ssph")()
+    s.setup(get_problem("plate"), 11)
+    assert s._L_unit is None  # the system's operator took its memory
+    again = s.L_unit
+    assert np.array_equal(s.system.L.toarray(), again[s.free][:, s.free].toarray())

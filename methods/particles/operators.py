@@ -646,12 +646,24 @@ def _compiled():
                 dst_idx[d + e] = src_idx[s + e]
                 dst_val[d + e] = src_val[s + e]
 
-    return right_live, gpg_count, gpg_fill, compact, lambda: numba.config.NUMBA_NUM_THREADS, numba.parallel_chunksize
+    @numba.njit(cache=True, nogil=True)
+    def compact_in_place(start, nz, indptr, idx, val):  # pragma: no cover - compiled
+        """:func:`compact` onto the same arrays, in row order on one thread (a row's new place is at or
+        before its old one, and after every earlier row's old place: each row is read before it is
+        overwritten)."""
+        for i in range(nz.size):
+            s, d = start[i], indptr[i]
+            for e in range(nz[i]):
+                idx[d + e] = idx[s + e]
+                val[d + e] = val[s + e]
+
+    return (right_live, gpg_count, gpg_fill, compact, lambda: numba.config.NUMBA_NUM_THREADS, numba.parallel_chunksize,
+            compact_in_place)
 
 
 def _split_laplacian_compiled(G: list[sparse.csr_matrix], keep: FloatArray, kernels) -> sparse.csr_matrix:
     """sum_b G_b diag(keep_b) G_b for gradients on one CSR pattern (see :func:`_compiled`)."""
-    right_live, gpg_count, gpg_fill, compact, threads, parallel_chunksize = kernels
+    right_live, gpg_count, gpg_fill, compact, threads, parallel_chunksize, compact_in_place = kernels
     A = G[0]
     n = A.shape[0]
     indptr, indices = A.indptr, A.indices
@@ -675,6 +687,9 @@ def _split_laplacian_compiled(G: list[sparse.csr_matrix], keep: FloatArray, kern
     np.cumsum(nz, out=out_ptr[1:])
     if total == start[-1]:
         out_idx, out_val = buf_idx.astype(itype, copy=False), buf_val
+    elif buf_idx.dtype == itype:  # in place (each row moves towards the front): no second copy of the product
+        compact_in_place(start, nz, out_ptr, buf_idx, buf_val)
+        out_idx, out_val = buf_idx[:total], buf_val[:total]
     else:
         out_idx, out_val = np.empty(total, dtype=itype), np.empty(total)
         compact(start, nz, out_ptr, buf_idx, buf_val, out_idx, out_val)

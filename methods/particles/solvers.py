@@ -66,6 +66,7 @@ times in one call where the data allow it (:func:`.boundary.at_times`, ``affine_
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -91,6 +92,7 @@ from .integrators import (
     check_backend,
     compiled_euler,
     integrate,
+    numba_available,
     stability_estimate,
     warm_stability,
 )
@@ -139,36 +141,69 @@ def _time_dependent(f: Any, x: FloatArray, t_end: float) -> bool:
     return False
 
 
-def _split_columns(L: sparse.csr_matrix, free: npt.NDArray[np.intp],
-                   fixed: npt.NDArray[np.intp]) -> tuple[sparse.csr_matrix, sparse.csr_matrix]:
-    """``(L[free][:, free], L[free][:, fixed])`` from one copy of the free rows (scipy's fancy
-    indexing copies the rows once per product; a 3D operator of 10^6 particles is ~2 GB a copy)."""
+def _split_columns(L: sparse.csr_matrix, free: npt.NDArray[np.intp], fixed: npt.NDArray[np.intp],
+                   in_place: bool = False) -> tuple[sparse.csr_matrix, sparse.csr_matrix]:
+    """``(L[free][:, free], L[free][:, fixed])``, entries in the same order: compiled, in two passes
+    over the free rows (counts, then fill), holding no copy of ``L`` (scipy's fancy indexing copies
+    the rows once per product; a 3D operator of 10^6 particles is ~2 GB a copy). ``in_place``: the
+    free block is written over ``L``'s own arrays (``free`` ascending; ``L`` is spoilt), so that it
+    takes no memory of its own."""
     L = sparse.csr_matrix(L)
+    in_place = in_place and bool(np.all(np.diff(free) > 0))
     n = L.shape[1]
-    rows = L if free.size == L.shape[0] and np.array_equal(free, np.arange(L.shape[0])) else L[free]
-    # a column's place among the free (>= 0) or the fixed (< 0: -1 - k)
-    where = np.full(n, -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
+    itype = L.indices.dtype
+    where = np.full(n, -1, dtype=np.int64)  # a column's place among the free (>= 0) or the fixed (< 0: -1 - k)
     where[free] = np.arange(free.size)
     where[fixed] = -1 - np.arange(fixed.size)
-    col = where[rows.indices]
-    on = col >= 0
-    before = np.zeros(rows.nnz + 1, dtype=np.int64)  # free entries before each entry
-    np.cumsum(on, out=before[1:])
-    counts = before[rows.indptr[1:]] - before[rows.indptr[:-1]]
-    del before
-    itype = rows.indices.dtype
+    rows = np.asarray(free, dtype=np.int64)
+    ptr_f, ptr_d = np.zeros(rows.size + 1, dtype=np.int64), np.zeros(rows.size + 1, dtype=np.int64)
+    kernels = _split_kernels()
+    kernels[0](L.indptr, L.indices, where, rows, ptr_f, ptr_d)
+    if in_place:  # every entry is written at or before the place it is read from
+        idx_f, val_f = L.indices[:int(ptr_f[-1])], L.data[:int(ptr_f[-1])]
+    else:
+        idx_f, val_f = np.empty(int(ptr_f[-1]), dtype=itype), np.empty(int(ptr_f[-1]))
+    idx_d, val_d = np.empty(int(ptr_d[-1]), dtype=itype), np.empty(int(ptr_d[-1]))
+    kernels[1](L.indptr, L.indices, L.data, where, rows, ptr_f, ptr_d, idx_f, val_f, idx_d, val_d)
+    return (sparse.csr_matrix((val_f, idx_f, ptr_f.astype(itype)), shape=(rows.size, free.size)),
+            sparse.csr_matrix((val_d, idx_d, ptr_d.astype(itype)), shape=(rows.size, fixed.size)))
 
-    def part(mask: npt.NDArray[np.bool_], cols: npt.NDArray[np.integer], per_row: npt.NDArray[np.int64],
-             width: int) -> sparse.csr_matrix:
-        indptr = np.zeros(rows.shape[0] + 1, dtype=itype)
-        np.cumsum(per_row, out=indptr[1:])
-        return sparse.csr_matrix((rows.data[mask], cols.astype(itype), indptr), shape=(rows.shape[0], width))
 
-    L_ff = part(on, col[on], counts, free.size)
-    off = ~on
-    del on
-    L_fd = part(off, -1 - col[off], np.diff(rows.indptr) - counts, fixed.size)
-    return L_ff, L_fd
+@functools.cache
+def _split_kernels() -> tuple[Callable[..., None], Callable[..., None]]:
+    """The two passes of :func:`_split_columns`, compiled by numba (cached on disk), else in Python."""
+
+    def count(indptr, indices, where, rows, ptr_f, ptr_d):  # pragma: no cover - compiled
+        for r in range(rows.size):
+            i = rows[r]
+            nf = 0
+            for k in range(indptr[i], indptr[i + 1]):
+                if where[indices[k]] >= 0:
+                    nf += 1
+            ptr_f[r + 1] = ptr_f[r] + nf
+            ptr_d[r + 1] = ptr_d[r] + (indptr[i + 1] - indptr[i] - nf)
+
+    def fill(indptr, indices, data, where, rows, ptr_f, ptr_d, idx_f, val_f, idx_d, val_d):  # pragma: no cover
+        for r in range(rows.size):
+            i = rows[r]
+            a, b = ptr_f[r], ptr_d[r]
+            for k in range(indptr[i], indptr[i + 1]):
+                w = where[indices[k]]
+                if w >= 0:
+                    idx_f[a] = w
+                    val_f[a] = data[k]
+                    a += 1
+                else:
+                    idx_d[b] = -1 - w
+                    val_d[b] = data[k]
+                    b += 1
+
+    if not numba_available():  # pragma: no cover - numba is a dependency
+        return count, fill
+    import numba
+
+    jit = numba.njit(cache=True, nogil=True)
+    return jit(count), jit(fill)
 
 
 def _rows(M: sparse.spmatrix, scale: float | FloatArray) -> sparse.csr_matrix:
@@ -363,6 +398,11 @@ class ParticleSolver(Solver):
         interpolator = None if isinstance(problem.domain, Box) else ScatteredLinear(self.ps.x)
         return Solution(points=self.ps.x, times=times, values=values, counters=counters, interpolator=interpolator)
 
+    def release_unit_operator(self) -> bool:
+        """Let go of the unit-conductivity operator (:attr:`L_unit`) for the linear system to take
+        its memory; True where it did (a solver that can build it again on demand overrides this)."""
+        return False
+
     # -- method-specific ---------------------------------------------------------------------
     def discretise(self) -> None:
         """Build the operators that do not depend on the conductivity."""
@@ -435,8 +475,10 @@ class ParticleSolver(Solver):
             C = self.flux_matrix(k) if fb.m else None
             if C is not None and b.any():
                 L = sparse.csr_matrix(L + _rows(C @ sparse.diags(b) @ fb.select(), 1.0 / rc))
-            L_ff, L_fd = _split_columns(L, free, fixed)
-            del L  # (a copy, where it is not L_unit): the memory of a large 3D operator
+            # L is the system's own where it is a copy, or where the solver can build its unit operator again
+            own = L is not self.L_unit or self.release_unit_operator()
+            L_ff, L_fd = _split_columns(L, free, fixed, in_place=own)
+            del L  # the memory of a large 3D operator: reused by L_ff in place, or let go
             C_f = _rows(C, 1.0 / rc)[free] if C is not None else None
             self.counters["nnz"] = int(L_ff.nnz)
             rc_f = rc if np.isscalar(rc) else np.asarray(rc)[free]
@@ -572,15 +614,36 @@ class SplitSolver(ParticleSolver):
                            "on the L-shape +0.3 and +51); allow_unstable=true runs it anyway")
         return super().supports(problem)
 
+    #: the two-pass operator at k = 1 (:attr:`L_unit`), None once released
+    _L_unit: sparse.csr_matrix | None = None
+
+    @property
+    def L_unit(self) -> sparse.csr_matrix:
+        """The two-pass operator at k = 1, built again if it was released (a linear run's system
+        holds its own copy, so the solver does not keep a second one: 1.7 GB at 10^6 particles in 3D)."""
+        if self._L_unit is None:
+            self._L_unit = self._unit_operator()
+        return self._L_unit
+
+    @L_unit.setter
+    def L_unit(self, value: sparse.csr_matrix) -> None:
+        self._L_unit = value
+
+    def release_unit_operator(self) -> bool:
+        self._L_unit = None
+        return True
+
+    def _unit_operator(self) -> sparse.csr_matrix:
+        if self.aligned:  # a box's sides: the projection zeroes the rows (spec 2.3)
+            return ops.split_laplacian(self.G, self.neumann_rows)
+        return bnd.split_operator(self.G, self.P)
+
     def discretise(self) -> None:
         self.G = G = self.gradient()
         fb = self.fb
         self.aligned = fb.axis_aligned
         self.P, self.B = bnd.flux_projection(fb)
-        if self.aligned:  # a box's sides: the projection zeroes the rows (spec 2.3)
-            self.L_unit = ops.split_laplacian(G, self.neumann_rows)
-        else:
-            self.L_unit = bnd.split_operator(G, self.P)
+        self.L_unit = self._unit_operator()
         if fb.m:
             self.C = bnd.split_flux(G, self.B)
             a, sign = fb.axis()
@@ -686,6 +749,10 @@ class FOSSPH(SplitSolver):
 
     def _method(self) -> type[ParticleSolver]:
         return SplitSolver if self.params["stabilisation"] == "none" else LaplacianFormSolver
+
+    def release_unit_operator(self) -> bool:
+        # (the consistent Laplacian's unit operator is its form's own matrix, which conduction() uses)
+        return self._method() is SplitSolver and super().release_unit_operator()
 
     def discretise(self) -> None:
         self._method().discretise(self)  # type: ignore[arg-type]
