@@ -166,7 +166,8 @@ def _pyvista_images(panels: Sequence[Panel], px: int = _PX) -> list[np.ndarray]:
     """Each panel rendered by VTK off-screen, the camera fitted to the points' bounding box.
 
     One plotter serves every panel (cleared in between): creating a render window costs
-    more than rendering a panel.
+    more than rendering a panel. Each panel is rendered once, when its scene is complete (adding
+    a mesh or resizing the window would render it too: a render costs more than the rest).
     """
     import pyvista as pv
     import vtk
@@ -181,21 +182,24 @@ def _pyvista_images(panels: Sequence[Panel], px: int = _PX) -> list[np.ndarray]:
             (x0, x1), (y0, y1) = (p[0].min(), p[0].max()), (p[1].min(), p[1].max())
             w, h = max(x1 - x0, 1e-12), max(y1 - y0, 1e-12)
             plotter.clear()
-            plotter.window_size = (int(round(px * min(1.0, w / h))), int(round(px * min(1.0, h / w))))
+            size = (int(round(px * min(1.0, w / h))), int(round(px * min(1.0, h / w))))
+            if tuple(plotter.window_size) != size:
+                plotter.window_size = size
             plotter.set_background("white")
             mesh = _polydata(p, panel.values, panel.triangles)
             lo, hi = _limits(panel)
             plotter.add_mesh(mesh, scalars="T", cmap=_cmap(panel), clim=(lo, hi), n_colors=256,
-                             show_scalar_bar=False, lighting=False)
+                             show_scalar_bar=False, lighting=False, render=False)
             iso = np.linspace(lo, hi, panel.levels + 2)[1:-1]
             lines = mesh.contour(isosurfaces=list(iso), scalars="T") if panel.levels > 0 else None
             if lines is not None and lines.n_points:
                 plotter.add_mesh(lines, color="black" if panel.symmetric else "white", line_width=1.0,
-                                 lighting=False)
+                                 lighting=False, render=False)
             cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
             plotter.camera_position = [(cx, cy, 10.0), (cx, cy, 0.0), (0.0, 1.0, 0.0)]
             plotter.enable_parallel_projection()
             plotter.camera.parallel_scale = 0.5 * h
+            plotter.render()
             images.append(np.asarray(plotter.screenshot(return_img=True)))
     finally:
         plotter.close()

@@ -405,8 +405,9 @@ class Drawings:
     """The figures of a report being drawn.
 
     :meth:`submit` hands a figure function and its arguments to the drawing processes
-    (:func:`workers`), or calls it at once where there are none; :meth:`wait` returns when every
-    figure is written (and raises the first figure's error, as drawing here would have).
+    (:func:`workers`), or calls it at once where there are none (or ``here`` is true); :meth:`wait`
+    returns when every figure is written (and raises the first figure's error, as drawing here would
+    have).
 
     Examples
     --------
@@ -415,9 +416,9 @@ class Drawings:
     >>> drawings.wait()  # doctest: +SKIP
     """
 
-    def __init__(self) -> None:
+    def __init__(self, here: bool = False) -> None:
         self._futures: list[Future] = []
-        self._parallel = workers() > 1
+        self._parallel = not here and workers() > 1
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         """Draw ``fn(*args, **kwargs)``; the future holds what it returns."""

@@ -46,19 +46,35 @@ def _write(fig: Any, path: Path) -> Path:
 
 
 # == Figure 2 ===================================================================================
-def figure2(q: RunQuery, out: Path) -> int | None:
+#: The particle sets of Fig. 2's columns: (title, which runs).
+_FIG2_COLUMNS = (("regular particles", regular), ("irregular particles (seed 0)", irregular))
+
+
+def figure2(q: RunQuery, out: Path, drawings: plots.Drawings | None = None) -> int | None:
     """FO-SSPH and SPH on the slab at N = 21 (regular and irregular particles, seed 0): temperature
-    and error at the particles, with the exact series. Returns the N drawn (None: no slab run finished)."""
+    and error at the particles, with the exact series. Returns the N drawn (None: no slab run finished).
+
+    The fields are read here; the figure goes to ``drawings`` (None: drawn here, at once)."""
     n = finest(q.select("slab-1d"), PAPER_N["slab-1d"])
     if n is None:
         return None
+    fields: dict[tuple[str, str], Mapping[str, np.ndarray] | None] = {}
+    for name, where in _FIG2_COLUMNS:
+        for solver in ("fo-ssph", "sph"):
+            sel = q.ok("slab-1d", solver, n, where=lambda p, w=where: w(p) and p.get("seed", 0) == 0)
+            fields[name, solver] = q.fields(sel["run_id"].iloc[0]) if not sel.empty else None
+    (drawings or plots.Drawings(here=True)).submit(_draw_figure2, n, fields, out)
+    return n
+
+
+def _draw_figure2(n: int, fields: Mapping[tuple[str, str], Mapping[str, np.ndarray] | None], out: Path) -> Path:
+    """Fig. 2 from the fields of each (column title, solver)."""
     plt = plots.pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
     styles = dict(zip(T1_TIMES, plots.LINESTYLES))
-    for col, (name, where) in enumerate((("regular particles", regular), ("irregular particles (seed 0)", irregular))):
+    for col, (name, _) in enumerate(_FIG2_COLUMNS):
         for solver in ("fo-ssph", "sph"):
-            sel = q.ok("slab-1d", solver, n, where=lambda p, w=where: w(p) and p.get("seed", 0) == 0)
-            f = q.fields(sel["run_id"].iloc[0]) if not sel.empty else None
+            f = fields[name, solver]
             if f is not None:
                 _slab_profiles(axes[:, col], f, solver, styles)
         axes[0, col].set_title(f"{name}, N = {n}")
@@ -72,8 +88,7 @@ def figure2(q: RunQuery, out: Path) -> int | None:
     fig.legend(handles=handles, loc="lower center", ncol=7, frameon=False, bbox_to_anchor=(0.5, -0.03))
     fig.suptitle("Figure 2: slab-1d, temperature and error at t = 0.02, 0.05, 0.1, 0.5")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
-    _write(fig, out / "fig2_slab_profiles.png")
-    return n
+    return _write(fig, out / "fig2_slab_profiles.png")
 
 
 def _slab_profiles(axes: Any, f: Mapping[str, np.ndarray], solver: str, styles: Mapping[float, str]) -> None:
@@ -96,20 +111,44 @@ def _slab_profiles(axes: Any, f: Mapping[str, np.ndarray], solver: str, styles: 
 
 
 # == Figure 3 ===================================================================================
-def figure3(q: RunQuery, out: Path) -> Path | None:
+def figure3(q: RunQuery, out: Path, drawings: plots.Drawings | None = None) -> Path | None:
     """Profiles of the mixed cases along the paper's lines: FO-SSPH's lines, FEM and EFG markers and the exact
-    solution (left), every method's error per time (right). None: no mixed-boundary run finished."""
+    solution (left), every method's error per time (right). None: no mixed-boundary run finished.
+
+    The profiles are read here; the figure goes to ``drawings`` (None: drawn here, at once)."""
+    rows = [_mixed_profiles(q, problem, line, caption) for problem, line, caption in MIXED]
+    if not any(profiles for *_, profiles in rows):
+        return None
+    (drawings or plots.Drawings(here=True)).submit(_draw_figure3, rows, q.solvers(), out)
+    return out / "fig3_mixed_profiles.png"
+
+
+#: One row of Fig. 3: problem, line, caption, the N shown (None: no run finished) and each solver's profile.
+MixedRow = tuple[str, str, str, int | None, list[tuple[str, pd.DataFrame]]]
+
+
+def _mixed_profiles(q: RunQuery, problem: str, line: str, caption: str) -> MixedRow:
+    """A row of Fig. 3: at the paper's N (or the finest), the first ok run of each solver along ``line``."""
+    n = finest(q.select(problem), PAPER_N[problem])
+    profiles = []
+    for solver in q.solvers(problem) if n is not None else ():
+        sel = q.ok(problem, solver, n)
+        if not sel.empty:
+            profiles.append((solver, q.line(sel["run_id"].iloc[0], line)))
+    return problem, line, caption, n, profiles
+
+
+def _draw_figure3(rows: Sequence[MixedRow], solvers: Sequence[str], out: Path) -> Path:
+    """Fig. 3 from the rows of :func:`_mixed_profiles`; ``solvers``: every solver of the study (the legend)."""
     plt = plots.pyplot()
     fig, axes = plt.subplots(2, 4, figsize=(15, 6.6), squeeze=False)
-    drawn = [_mixed_row(q, axes[row], problem, line, caption) for row, (problem, line, caption) in enumerate(MIXED)]
-    if not any(drawn):
-        plt.close(fig)
-        return None
+    for row, data in enumerate(rows):
+        _mixed_row(axes[row], *data)
     handles = [_line2d(color="k", lw=2.2, alpha=0.3, label="exact (spec 5.2)")]
     handles += [_line2d(color=plots.colour("fo-ssph"), ls=plots.LINESTYLES[k], label=f"fo-ssph, t = {t:g}")
                 for k, t in enumerate(MIXED_TIMES)]
     handles += [_line2d(color=plots.colour(s), ls="none", marker=plots.marker(s), mfc="none", label=s) for s in MARKED]
-    others = [s for s in q.solvers() if s not in ("fo-ssph", *MARKED)]
+    others = [s for s in solvers if s not in ("fo-ssph", *MARKED)]
     handles += [_line2d(color=plots.colour(s), label=f"{s} (errors)") for s in others]
     fig.legend(handles=handles, loc="lower center", ncol=6, frameon=False, bbox_to_anchor=(0.5, -0.05))
     fig.suptitle("Figure 3: FO-SSPH lines, FEM and EFG markers, exact (grey); right: every method's abs(error), "
@@ -118,23 +157,17 @@ def figure3(q: RunQuery, out: Path) -> Path | None:
     return _write(fig, out / "fig3_mixed_profiles.png")
 
 
-def _mixed_row(q: RunQuery, axes: Any, problem: str, line: str, caption: str) -> bool:
-    """One row of Fig. 3: the profiles at the paper's N (or the finest) and the errors; whether any run drew."""
-    n = finest(q.select(problem), PAPER_N[problem])
+def _mixed_row(axes: Any, problem: str, line: str, caption: str, n: int | None,
+               profiles: Sequence[tuple[str, pd.DataFrame]]) -> None:
+    """One row of Fig. 3: the profiles at the paper's N (or the finest) and the errors."""
     if n is None:
         axes[0].set_title(f"{problem}: no run finished")
-        return False
-    drawn = False
-    for solver in q.solvers(problem):
-        sel = q.ok(problem, solver, n)
-        if sel.empty:
-            continue
-        lv = q.line(sel["run_id"].iloc[0], line)
+        return
+    for j, (solver, lv) in enumerate(profiles):
         for k, t in enumerate(MIXED_TIMES):
             c = lv[np.abs(lv["t"] - t) < 1e-12]
             if not c.empty:
-                _mixed_curves(axes[0], axes[1 + k], c, solver, k, exact=not drawn)
-        drawn = True
+                _mixed_curves(axes[0], axes[1 + k], c, solver, k, exact=j == 0)
     axes[0].set_title(f"{caption}, N = {n}", fontsize=8)
     axes[0].set_xlabel("x (-)")
     axes[0].set_ylabel("T (-)")
@@ -143,7 +176,6 @@ def _mixed_row(q: RunQuery, axes: Any, problem: str, line: str, caption: str) ->
         axes[1 + k].set_xlabel("x (-)")
         axes[1 + k].set_ylabel("abs(T - T_exact) (-)")
         axes[1 + k].set_ylim(bottom=1e-6)
-    return drawn
 
 
 def _mixed_curves(ax: Any, ax_err: Any, c: pd.DataFrame, solver: str, k: int, exact: bool) -> None:
@@ -182,7 +214,7 @@ def field_figures(q: RunQuery, out: Path, problem: str, times: Sequence[float], 
     """FO-SSPH's field and error at every time of ``times``; then every method's field and error at t = 0.1.
 
     The figures go to ``drawings`` (None: drawn here, at once)."""
-    drawings = drawings or plots.Drawings()
+    drawings = drawings or plots.Drawings(here=True)
     axis_unit = "m" if problem == "plate" else "-"
     bar, ebar = f"T {unit}".strip(), f"T - T_exact {unit}".strip()
     images, drawn = [], []
@@ -234,16 +266,36 @@ def _at(f: Mapping[str, np.ndarray], t: float, key: str) -> np.ndarray:
 
 
 # == Figures 6 and 7 ============================================================================
-def figures6_7(q: RunQuery, out: Path, problems: Sequence[str]) -> tuple[Path, Path]:
+def figures6_7(q: RunQuery, out: Path, problems: Sequence[str],
+               drawings: plots.Drawings | None = None) -> tuple[Path, Path]:
     """Fig. 6: transient profiles of the nonlinear cases (FO-SSPH lines, FEM and EFG markers, the reference);
-    Fig. 7: every method's steady state against the closed form, and the difference."""
+    Fig. 7: every method's steady state against the closed form, and the difference.
+
+    The profiles are read here; the figures go to ``drawings`` (None: drawn here, at once)."""
+    columns = []
+    for problem in problems:
+        n = finest(q.select(problem), PAPER_N[problem])
+        profiles = []
+        for solver in q.solvers(problem) if n is not None else ():
+            sel = q.ok(problem, solver, n)
+            if not sel.empty:
+                profiles.append((solver, q.line(sel["run_id"].iloc[0], "x")))
+        columns.append((problem, n, profiles))
+    (drawings or plots.Drawings(here=True)).submit(_draw_figures6_7, columns, out)
+    return out / "fig6_nonlinear_transient.png", out / "fig7_nonlinear_steady.png"
+
+
+def _draw_figures6_7(columns: Sequence[tuple[str, int | None, list[tuple[str, pd.DataFrame]]]],
+                     out: Path) -> tuple[Path, Path]:
+    """Figs. 6 and 7 from each problem's N shown (None: no run finished) and its solvers' profiles along x."""
     from comparison.registry import get_problem
 
+    problems = [problem for problem, _, _ in columns]
     plt = plots.pyplot()
     fig6, ax6 = plt.subplots(1, len(problems), figsize=(4.6 * len(problems), 3.8), squeeze=False)
     fig7, ax7 = plt.subplots(2, len(problems), figsize=(4.6 * len(problems), 6.4), squeeze=False, sharex=True)
-    for j, problem in enumerate(problems):
-        _nonlinear_column(q, get_problem(problem), ax6[0, j], ax7[:, j])
+    for j, (problem, n, profiles) in enumerate(columns):
+        _nonlinear_column(get_problem(problem), n, profiles, ax6[0, j], ax7[:, j])
     times = sorted({t for p in problems for t in get_problem(p).output_times})
     handles = [_line2d(color="k", lw=2.2, alpha=0.3, label="reference")]
     handles += [_line2d(color=plots.colour("fo-ssph"), ls=TIME_STYLES[k % len(TIME_STYLES)], label=f"fo-ssph, t = {t:g}")
@@ -259,23 +311,20 @@ def figures6_7(q: RunQuery, out: Path, problems: Sequence[str]) -> tuple[Path, P
     return _write(fig6, out / "fig6_nonlinear_transient.png"), _write(fig7, out / "fig7_nonlinear_steady.png")
 
 
-def _nonlinear_column(q: RunQuery, prob: Any, ax6: Any, ax7: Any) -> None:
+def _nonlinear_column(prob: Any, n: int | None, profiles: Sequence[tuple[str, pd.DataFrame]], ax6: Any,
+                      ax7: Any) -> None:
     """One nonlinear case: its transient profiles (Fig. 6) and steady states (Fig. 7, two rows)."""
     problem = prob.name
     beta, gamma = prob.info["coefficients"]["beta"], prob.info["coefficients"]["gamma"]
-    n = finest(q.select(problem), PAPER_N[problem])
     t_end = max(prob.output_times)
     xs = np.linspace(0.0, 1.0, 201)
     ax7[0].plot(xs, prob.info["steady"](xs.reshape(1, -1)), color="k", lw=2.4, alpha=0.3, label="closed form (spec 4.4)")
     ax7[0].plot(xs, xs, color="0.5", lw=0.8, ls=":", label="T = x")
     if n is None:
         return
-    for solver in q.solvers(problem):
-        sel = q.ok(problem, solver, n)
-        if not sel.empty:
-            lv = q.line(sel["run_id"].iloc[0], "x")
-            _transient(ax6, lv, solver)
-            _steady(ax7, lv[np.abs(lv["t"] - t_end) < 1e-12], solver, prob.info["steady"])
+    for solver, lv in profiles:
+        _transient(ax6, lv, solver)
+        _steady(ax7, lv[np.abs(lv["t"] - t_end) < 1e-12], solver, prob.info["steady"])
     ax6.set_title(f"{problem} (beta = {beta:g}, gamma = {gamma:g}), N = {n}", fontsize=8)
     ax7[0].set_title(f"{problem}: steady state at t = {t_end:g}, N = {n}\n{SHAPES[problem]}", fontsize=8)
     for a in (ax6, ax7[1]):

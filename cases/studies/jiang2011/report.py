@@ -75,6 +75,14 @@ def write(out: Path, study: Study, spec: StudySpec) -> Path:
     published = _published(spec)
     quick = _is_quick(out, q)
     tol = QUICK if quick else FULL
+    # the figures drawn in other processes first, so that they are drawn while the tables are made
+    drawings = plots.Drawings()
+    figure2 = _figure2_section(q, out, drawings)
+    figure4, figure5 = _figure4_section(q, out, quick, drawings), _figure5_section(q, out, quick, drawings)
+    conv = tables.convergence(q)
+    space = tables.convergence(b) if not b.runs.empty else pd.DataFrame()
+    space_lines = _space_section(space, out, _problems(b) if not b.runs.empty else [], drawings)
+    conv_lines = _convergence_section(conv, out, _problems(q), quick, drawings)
     checks: list[Check] = []
     t1, fit, t2 = tables.table1(q, published), pd.DataFrame(), tables.table2(q, published)
     if not t1.empty:
@@ -87,19 +95,13 @@ def write(out: Path, study: Study, spec: StudySpec) -> Path:
     checks += table2_checks(t2, published, tol)
     steady = tables.steady_states(q)
     checks += figure7_checks(q, steady, tol)
-    conv = tables.convergence(q)
-    space = tables.convergence(b) if not b.runs.empty else pd.DataFrame()
     temporal = tables.temporal(beyond)
     matched = tables.table3_matched(q, b, published)
-    drawings = plots.Drawings()
-    body = [*_table1_section(t1, fit), *_figure2_section(q, out), *_figure3_section(q, out, errors),
-            *_figure4_section(q, out, quick, drawings), *_table2_section(q, t2, published, out),
-            *_figure5_section(q, out, quick, drawings),
+    body = [*_table1_section(t1, fit), *figure2, *_figure3_section(q, out, errors, drawings), *figure4,
+            *_table2_section(q, t2, published, out), *figure5,
             *_table3_section(tables.table3(q, published), q, out), *_table3_matched_section(matched, out),
-            *_figures6_7_section(q, out, steady),
-            *_space_section(space, out, _problems(b) if not b.runs.empty else [], drawings),
-            *_cost_section(beyond, out), *_temporal_section(temporal, out),
-            *_convergence_section(conv, out, _problems(q), quick, drawings), *_fields_section(q, out)]
+            *_figures6_7_section(q, out, steady, drawings), *space_lines,
+            *_cost_section(beyond, out), *_temporal_section(temporal, out), *conv_lines, *_fields_section(q, out)]
     checks_frame(checks).to_csv(out / "checks.csv", index=False, float_format="%.10g")
     drawings.wait()  # the page made of report.md holds the PNGs
     lines = (_head(spec, quick) + _summary(checks, q, quick, tol, tables.plate_early(t2), conv, space, temporal, b.runs)
@@ -326,18 +328,18 @@ def _other_cell(r: pd.DataFrame) -> str:
     return f"{irr} / {reg}"
 
 
-def _figure2_section(q: RunQuery, out: Path) -> Lines:
+def _figure2_section(q: RunQuery, out: Path, drawings: plots.Drawings) -> Lines:
     lines = ["## Figure 2: slab profiles, FO-SSPH and SPH against the exact solution", ""]
-    n = figures.figure2(q, out)
+    n = figures.figure2(q, out, drawings)
     if n is None:
         return lines + ["No slab-1d runs finished.", ""]
     return lines + [text("figure2", n=n), ""] + _img("fig2_slab_profiles.png", "Figure 2")
 
 
 # == Figures 3 and 4 ==============================================================================
-def _figure3_section(q: RunQuery, out: Path, errors: pd.DataFrame) -> Lines:
+def _figure3_section(q: RunQuery, out: Path, errors: pd.DataFrame, drawings: plots.Drawings) -> Lines:
     lines = ["## Figure 3: profiles with mixed boundary conditions", ""]
-    if figures.figure3(q, out) is None:
+    if figures.figure3(q, out, drawings) is None:
         return lines + ["No mixed-boundary runs finished.", ""]
     lines += [text("figure3"), ""] + _img("fig3_mixed_profiles.png", "Figure 3")
     if errors.empty:
@@ -554,12 +556,12 @@ def _thread_pools() -> str:
 
 
 # == Figures 6 and 7 ==============================================================================
-def _figures6_7_section(q: RunQuery, out: Path, steady: pd.DataFrame) -> Lines:
+def _figures6_7_section(q: RunQuery, out: Path, steady: pd.DataFrame, drawings: plots.Drawings) -> Lines:
     lines = ["## Figures 6 and 7: nonlinear conduction, k(T) = 1 + beta T + gamma T^2", ""]
     present = tables.nonlinear_problems(q)
     if not present:
         return lines + ["No nonlinear runs in this study.", ""]
-    figures.figures6_7(q, out, present)
+    figures.figures6_7(q, out, present, drawings)
     used = q.runs[q.runs["problem"].isin(present)]
     lines += [text("figures6-7", n=finest(used, PAPER_N[present[0]]), reference=_reference(q, present) or
                    "the problem reference", steps=tables.time_steps(used)), ""]
