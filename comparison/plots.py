@@ -396,8 +396,11 @@ def _pool() -> Executor:
     if _POOL is None:
         import multiprocessing
 
-        _POOL = ProcessPoolExecutor(workers(), mp_context=multiprocessing.get_context("spawn"), initializer=_warm)
+        n = workers()
+        _POOL = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_warm)
         atexit.register(_POOL.shutdown)
+        for _ in range(n):  # start every worker now (a pool starts them one task at a time)
+            _POOL.submit(int)
     return _POOL
 
 
@@ -419,6 +422,8 @@ class Drawings:
     def __init__(self, here: bool = False) -> None:
         self._futures: list[Future] = []
         self._parallel = not here and workers() > 1
+        if self._parallel:
+            _pool()  # the workers start while the figures' data are gathered
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         """Draw ``fn(*args, **kwargs)``; the future holds what it returns."""

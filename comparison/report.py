@@ -359,12 +359,15 @@ def write_report(
     norms = _norms(problems, conv)
     sections = {}
     costs = []
+    drawings = plots.Drawings()
+    pictures: dict[str, list[Block]] = {}  # each problem's figures, drawn while the rest is written
     for problem in problems:
         pr = runs[runs["problem"] == problem]
         pv = values[values["problem"] == problem]
         error = norms.get(problem, ERROR)
         pw = work_precision_table(pr, error)
         scale = solution_scale(pv[pv["status"] == "ok"], _finest_fields(pr, store))
+        pictures[problem] = _figures(out, problem, pr, pv, pw, scale, error, store, drawings) if figures else []
         cost = cost_table(pw, scale.value, error=error)
         if not cost.empty:
             costs.append(cost.assign(problem=problem, scale=scale.value, norm=_words(error)))
@@ -376,12 +379,10 @@ def write_report(
     if intro:
         blocks.append(Text(intro))
     blocks += _summary(runs, conv, temporal, sections)
-    drawings = plots.Drawings()
     for problem, (pr, pv, pw, scale, cost, error) in sections.items():
         pc = conv[conv["problem"] == problem] if not conv.empty else conv
         pt = temporal[temporal["problem"] == problem] if temporal is not None and "problem" in temporal else None
-        blocks += _problem_section(out, problem, pr, pv, pc, pt, pw, scale, cost, error, published,
-                                   drawings if figures else None, store)
+        blocks += _problem_section(problem, pr, pv, pc, pt, pw, scale, cost, error, published, pictures[problem])
     blocks += _machine_section(runs)
     drawings.wait()  # the page holds the PNGs
     path = out / filename
@@ -510,10 +511,10 @@ def _summary(runs: pd.DataFrame, conv: pd.DataFrame, temporal: pd.DataFrame | No
 
 
 # -- one problem ------------------------------------------------------------------------------
-def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.DataFrame, conv: pd.DataFrame,
+def _problem_section(problem: str, runs: pd.DataFrame, values: pd.DataFrame, conv: pd.DataFrame,
                      temporal: pd.DataFrame | None, wp: pd.DataFrame, scale: Scale, cost: pd.DataFrame, error: str,
-                     published: pd.DataFrame | None, drawings: plots.Drawings | None, store: Any) -> list[Block]:
-    """One problem's section; its figures go to ``drawings`` (None: no figures)."""
+                     published: pd.DataFrame | None, pictures: Sequence[Block]) -> list[Block]:
+    """One problem's section, its figures' blocks (:func:`_figures`) last."""
     truth = runs["truth"].dropna()
     blocks: list[Block] = [Heading(2, problem)]
     if len(truth):
@@ -533,9 +534,7 @@ def _problem_section(out: Path, problem: str, runs: pd.DataFrame, values: pd.Dat
         blocks += _cost_section(cost, scale, error)
     if pub is not None and (pub["quantity"] == "cpu_time").any():
         blocks += _published_cpu(pub[pub["quantity"] == "cpu_time"], runs)
-    if drawings is not None:
-        blocks += _figures(out, problem, runs, values, wp, scale, error, store, drawings)
-    return blocks
+    return blocks + list(pictures)
 
 
 def _error_table(runs: pd.DataFrame) -> list[Block]:
