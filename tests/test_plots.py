@@ -111,3 +111,86 @@ def test_an_annulus_is_drawn_on_its_own_triangles_not_its_hull():
     for tri in (by_domain, by_radius):
         # the polygonal ring: pi (R^2 - r^2) less the chords' segments, (2 pi^2 / 3) / 96^2 = 0.07 % of each disk
         assert area(tri) == pytest.approx(ring, rel=2e-3)
+
+
+# -- drawing: shared x without linked axes, figures drawn in worker processes, triangulations kept --------
+
+
+def _grid(tmp_path, name, linked):
+    """A 2 x 3 grid of curves over different x ranges, the last panel hidden, saved as ``name``."""
+    plt = plots.pyplot()
+    fig, axes = plt.subplots(2, 3, figsize=(7, 4), squeeze=False, sharex=linked)
+    for k, ax in enumerate(axes.flat[:5]):
+        x = np.linspace(0.1 * k, 1.0 + 0.3 * k, 20)
+        ax.plot(x, np.sin(3 * x) * 10.0 ** -k, marker="o", markevery=4)
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+        ax.set_xlabel("x")
+    axes.flat[5].set_visible(False)
+    if not linked:
+        plots.share_x(axes)
+    fig.tight_layout()
+    plots.save(fig, tmp_path / name)
+    plt.close(fig)
+    from PIL import Image
+
+    return np.asarray(Image.open(tmp_path / name))
+
+
+def test_share_x_draws_what_linked_axes_draw(tmp_path):
+    # the same x range on every panel and tick labels on the bottom row only, pixel for pixel
+    assert np.array_equal(_grid(tmp_path, "linked.png", True), _grid(tmp_path, "shared.png", False))
+
+
+@pytest.fixture
+def in_workers(monkeypatch):
+    """Figures drawn by two worker processes (where two cores are usable)."""
+    monkeypatch.setenv(plots.WORKERS_ENV, "2")
+    return plots.workers() > 1
+
+
+def test_figures_drawn_in_workers_are_the_figures_drawn_here(tmp_path, monkeypatch, in_workers):
+    import os
+
+    here, there = tmp_path / "here", tmp_path / "there"
+    drawings = plots.Drawings()
+    drawings.submit(plots.convergence_figure, "toy", _table(), there / "c.png")
+    pid = drawings.submit(os.getpid)
+    drawings.wait()
+    assert pid.result() != os.getpid() or not in_workers  # drawn elsewhere, unless one core is all there is
+    monkeypatch.setenv(plots.WORKERS_ENV, "1")
+    serial = plots.Drawings()
+    assert serial.submit(os.getpid).result() == os.getpid()  # one process: drawn here, at once
+    serial.submit(plots.convergence_figure, "toy", _table(), here / "c.png")
+    serial.wait()
+    assert (here / "c.png").read_bytes() == (there / "c.png").read_bytes()  # a figure depends on its arguments only
+
+
+def test_a_worker_styles_solvers_as_the_asking_process_does(monkeypatch, in_workers):
+    real = palette(["zz-mine"])["zz-mine"]
+    monkeypatch.setattr(plots, "_registered", lambda: ["aa-plugin", "bb-plugin"])  # registered here at run time
+    mine = palette(["zz-mine"])["zz-mine"]
+    assert mine != real  # the third name, not after every registered solver
+    assert plots.Drawings().submit(palette, ["zz-mine"]).result()["zz-mine"] == mine
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_a_figures_error_is_raised_by_wait(monkeypatch, workers):
+    monkeypatch.setenv(plots.WORKERS_ENV, workers)
+    drawings = plots.Drawings()
+    drawings.submit(int, "not a number")
+    with pytest.raises(ValueError, match="not a number"):
+        drawings.wait()
+
+
+def test_a_triangulation_is_kept_and_filtered_per_call():
+    from comparison import fields
+
+    g = np.linspace(-1.0, 1.0, 31)
+    p = np.array(np.meshgrid(g, g)).reshape(2, -1)
+    p = p[:, np.hypot(*p) > 0.3]
+    full = triangulate(p)
+    ring = triangulate(p, inside=lambda x: np.hypot(*x) > 0.35)
+    assert 0 < len(ring) < len(full)  # the filter applies to the kept triangulation, not to a copy of the last
+    fields._DELAUNAY.clear()
+    assert np.array_equal(triangulate(p), full)  # computed afresh: the same triangles
+    assert np.array_equal(triangulate(p, inside=lambda x: np.hypot(*x) > 0.35), ring)

@@ -155,3 +155,12 @@ def test_a_studys_report_summary_cost_and_page(tmp_path, monkeypatch):
     md, page = text, (tmp_path / "out" / "report.html").read_bytes()
     write_report(tmp_path / "out", study.runs, study.values, store=study.store, title="toy")
     assert path.read_text() == md and (tmp_path / "out" / "report.html").read_bytes() == page
+
+
+def test_lines_that_wait_for_figures_are_made_in_their_place():
+    from cases.studies.jiang2011.report import _Later, _resolved
+
+    made = []
+    body = ["a", _Later(lambda: made.append(1) or ["b", "c"]), "d"]
+    assert not made  # nothing made until the figures are drawn
+    assert _resolved(body) == ["a", "b", "c", "d"]
