@@ -14,6 +14,7 @@ import math
 import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -389,10 +390,14 @@ def _warm() -> None:
     pyplot()
 
 
-def _pool() -> Executor:
+def _pool(fresh: bool = False) -> Executor:
     """The drawing processes, started once (``spawn``: nothing of this process's state is copied) and
-    shared by every report of this process; they end with it."""
+    shared by every report of this process; they end with it. ``fresh``: new ones, in place of a pool
+    whose worker died (killed, out of memory)."""
     global _POOL
+    if _POOL is not None and fresh:
+        _POOL.shutdown(wait=False, cancel_futures=True)
+        _POOL = None
     if _POOL is None:
         import multiprocessing
 
@@ -428,7 +433,10 @@ class Drawings:
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         """Draw ``fn(*args, **kwargs)``; the future holds what it returns."""
         if self._parallel:
-            future = _pool().submit(_draw_in, _Context.here(), fn, args, kwargs)
+            try:
+                future = _pool().submit(_draw_in, _Context.here(), fn, args, kwargs)
+            except BrokenProcessPool:  # an earlier report's worker died: this one draws in new workers
+                future = _pool(fresh=True).submit(_draw_in, _Context.here(), fn, args, kwargs)
         else:
             future = Future()
             try:

@@ -194,3 +194,16 @@ def test_a_triangulation_is_kept_and_filtered_per_call():
     fields._DELAUNAY.clear()
     assert np.array_equal(triangulate(p), full)  # computed afresh: the same triangles
     assert np.array_equal(triangulate(p, inside=lambda x: np.hypot(*x) > 0.35), ring)
+
+
+def test_a_dead_worker_does_not_stop_the_next_report(in_workers):
+    import os
+    from concurrent.futures.process import BrokenProcessPool
+
+    if not in_workers:
+        pytest.skip("one usable core: no worker processes")
+    dying = plots.Drawings()
+    dying.submit(os._exit, 1)  # a worker killed while it draws (out of memory, a signal)
+    with pytest.raises(BrokenProcessPool):
+        dying.wait()
+    assert plots.Drawings().submit(os.getpid).result() != os.getpid()  # new workers draw the next report
