@@ -791,7 +791,22 @@ def _machine_section(runs: pd.DataFrame) -> list[Block]:
     versions = runs["versions"].dropna()
     v = json.loads(versions.iloc[0]) if len(versions) else {}
     threads = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    return [Heading(2, "Machine and versions"),
-            Text("\n".join([f"- {platform.system()} {platform.machine()}, {os.cpu_count()} cores",
-                            "- " + ", ".join(f"{k} {val}" for k, val in sorted(v.items())),
-                            "- thread settings: " + ", ".join(f"{k}={val or 'unset'}" for k, val in threads.items())]))]
+    lines = [f"- {platform.system()} {platform.machine()}, {os.cpu_count()} cores",
+             "- " + ", ".join(f"{k} {val}" for k, val in sorted(v.items())),
+             "- thread settings: " + ", ".join(f"{k}={val or 'unset'}" for k, val in threads.items())]
+    at_once = _concurrency(runs)
+    if at_once:
+        lines.append("- runs at once: " + ", ".join(f"{k} ({n} runs)" for k, n in at_once.items())
+                     + (". With more than one, each run had a core and one thread of its own and shared the memory "
+                        "bandwidth with the others, which slows memory-bound solves (large LU and multigrid solves, "
+                        "wide particle stencils) more than the others; `--executor serial` times each run alone."
+                        if max(at_once) > 1 else " (each run alone)."))
+    return [Heading(2, "Machine and versions"), Text("\n".join(lines))]
+
+
+def _concurrency(runs: pd.DataFrame) -> dict[int, int]:
+    """How many runs ran how many at once (``concurrent_runs``; runs stored before it existed are left out)."""
+    if "concurrent_runs" not in runs:
+        return {}
+    c = pd.to_numeric(runs["concurrent_runs"], errors="coerce").dropna().astype(int)
+    return {int(k): int(n) for k, n in c.value_counts().sort_index().items()}

@@ -151,6 +151,7 @@ def test_a_studys_report_summary_cost_and_page(tmp_path, monkeypatch):
     summary = text.split("## toy-decay")[0]
     assert f"{best['label']}: {best['seconds']:.3g} s" in summary
     assert (tmp_path / "out" / "report.html").exists()
+    assert f"- runs at once: 1 ({len(study.runs)} runs) (each run alone)." in text  # serial: said so
     # `heatbench report` rewrites the same files from the same data
     md, page = text, (tmp_path / "out" / "report.html").read_bytes()
     write_report(tmp_path / "out", study.runs, study.values, store=study.store, title="toy")
