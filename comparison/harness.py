@@ -610,6 +610,9 @@ def run_batches(batches: Sequence[Batch], executor: str = "serial", *, workers: 
         items.sort(key=lambda bi: -work_estimate(bi[0].jobs[bi[1]]))
     at_once = concurrency(executor, len(items), workers, scheduler)
     jobs = [dataclasses.replace(b.jobs[i], concurrency=at_once) for b, i in items]
+    if executor != "serial":  # a worker gets the class as this process has it registered (at run time, say)
+        jobs = [j if j.solver_class is not None else dataclasses.replace(j, solver_class=registered_class(j.solver))
+                for j in jobs]
     total = sum(len(b.jobs) for b in batches)
     bar = _progress(total, total - len(items), progress and _is_root())
 
