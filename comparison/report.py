@@ -747,19 +747,23 @@ def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any, drawi
         return []
     dim = maps[0][1].shape[0]
     t_end = float(np.asarray(_fields(store, maps[0][0].run_id)["times"])[-1])  # type: ignore[index]
+    total = len(maps)
+    maps = _chosen(maps)
+    note = [] if total == len(maps) else [Text(f"({len(maps)} of the {total} runs at the finest resolution: each "
+                                               "solver's first, then the next in order.)")]
     if dim == 1:
         curves = pd.concat([pd.DataFrame({"label": f"{r.label} N={r.resolution}", "solver": r.solver, "x": p[0],
                                           "error": err}) for r, p, err in maps], ignore_index=True)
         name = f"{_slug(problem)}_errors.png"
         drawings.submit(plots.error_profile_figure, problem, curves, out / name, title=f"{problem}: error at t = {t_end:g}")
-        return [Figure(out / name, f"{problem}: error at t = {t_end:g} on each method's points")]
+        return [Figure(out / name, f"{problem}: error at t = {t_end:g} on each method's points"), *note]
     if dim != 2:
         return [Text(f"(No error maps: {dim}D fields.)")]
     from .fields import Panel, contour_figure, triangulate
 
     inside = _inside(problem, maps)
     panels = []
-    for r, p, err in maps[:MAX_MAPS]:
+    for r, p, err in maps:
         tri = triangulate(p, inside=inside) if inside is not None else \
             triangulate(p, max_circumradius=2.0 * float(r.dx))
         panels.append(Panel(p, err, f"{r.label} N={r.resolution}\nmax |e| = {np.nanmax(np.abs(err)):.2e}",
@@ -767,10 +771,20 @@ def _error_maps(out: Path, problem: str, finest: pd.DataFrame, store: Any, drawi
     name = f"{_slug(problem)}_error_maps.png"
     drawings.submit(contour_figure, panels, out / name, ncols=min(3, len(panels)),
                     title=f"{problem}: error at t = {t_end:g}", backend="matplotlib", axis_unit="")
-    note = [] if len(maps) <= MAX_MAPS else [Text(f"(The first {MAX_MAPS} of {len(maps)} error maps.)")]
     how = "the domain's own test" if inside is not None else "an alpha shape of radius 2 dx"
     return [Figure(out / name, f"{problem}: error at t = {t_end:g} on each method's own points (triangles outside "
                                f"the domain dropped by {how}; colours clipped at the 99th percentile)"), *note]
+
+
+def _chosen(maps: list) -> list:
+    """At most :data:`MAX_MAPS` of ``maps`` (rows with a ``solver``), in their order: each solver's
+    first, then the others in order (a study of many seeds or parameters still shows every method)."""
+    if len(maps) <= MAX_MAPS:
+        return maps
+    firsts = list({m[0].solver: k for k, m in reversed(list(enumerate(maps)))}.values())
+    rest = [k for k in range(len(maps)) if k not in set(firsts)]
+    keep = sorted((sorted(firsts) + rest)[:MAX_MAPS])
+    return [maps[k] for k in keep]
 
 
 def _inside(problem: str, maps: list) -> Any:

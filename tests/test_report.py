@@ -165,3 +165,16 @@ def test_lines_that_wait_for_figures_are_made_in_their_place():
     body = ["a", _Later(lambda: made.append(1) or ["b", "c"]), "d"]
     assert not made  # nothing made until the figures are drawn
     assert _resolved(body) == ["a", "b", "c", "d"]
+
+
+def test_error_maps_of_many_runs_show_every_solver_first():
+    from types import SimpleNamespace
+
+    from comparison.report import MAX_MAPS, _chosen
+
+    maps = [(SimpleNamespace(solver="a"), k) for k in range(20)] + [(SimpleNamespace(solver="b"), 20),
+                                                                     (SimpleNamespace(solver="c"), 21)]
+    got = [m[1] for m in _chosen(maps)]
+    assert len(got) == MAX_MAPS and got == sorted(got)  # at most MAX_MAPS, in the runs' order
+    assert 20 in got and 21 in got and got[:MAX_MAPS - 2] == list(range(MAX_MAPS - 2))  # b and c kept
+    assert _chosen(maps[:5]) == maps[:5]  # few runs: all of them
