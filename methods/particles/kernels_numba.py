@@ -231,63 +231,82 @@ def _disc_ends(d, radius):  # pragma: no cover - compiled
     return lo, hi
 
 
-@numba.njit(cache=True, nogil=True)
-def csr_gershgorin(indptr, indices, data):  # pragma: no cover - compiled
+@numba.njit(parallel=True, cache=True, nogil=True)
+def csr_gershgorin(indptr, indices, data, nt):  # pragma: no cover - compiled
     """The ends of the Gershgorin discs of the symmetric part ``(L + L^T)/2`` of a CSR ``L``:
-    centres ``L_ii``, radii ``(sum_j |L_ij| + sum_j |L_ji|) / 2`` over ``j != i``, in one pass."""
+    centres ``L_ii``, radii ``(sum_j |L_ij| + sum_j |L_ji|) / 2`` over ``j != i``, in one pass over
+    ``L``, the rows split over the ``nt`` threads (each adds its column sums into a vector of its own)."""
     n = indptr.size - 1
     d, radius = np.zeros(n), np.zeros(n)
-    for i in range(n):
-        for k in range(indptr[i], indptr[i + 1]):
-            j = indices[k]
-            if j == i:
-                d[i] += data[k]
-            else:
-                a = 0.5 * abs(data[k])
-                radius[i] += a
-                radius[j] += a
+    cols = np.zeros((nt, n))
+    size = (n + nt - 1) // nt
+    for t in prange(nt):
+        mine = cols[numba.get_thread_id()]
+        for i in range(t * size, min(n, (t + 1) * size)):
+            for k in range(indptr[i], indptr[i + 1]):
+                j = indices[k]
+                if j == i:
+                    d[i] += data[k]
+                else:
+                    a = 0.5 * abs(data[k])
+                    radius[i] += a
+                    mine[j] += a
+    for t in range(nt):
+        radius += cols[t]
     return _disc_ends(d, radius)
 
 
-@numba.njit(cache=True, nogil=True)
-def segment_gershgorin(seg, offs, coef, n):  # pragma: no cover - compiled
+@numba.njit(parallel=True, cache=True, nogil=True)
+def segment_gershgorin(seg, offs, coef, n, nt):  # pragma: no cover - compiled
     """:func:`csr_gershgorin` of an operator stored as row segments: a shared segment adds its
     few weights to whole ranges of rows and columns (a difference array, summed once), rows of
-    their own one by one; the cost is one pass over ``n`` plus the stored weights."""
+    their own one by one, the segments split over the threads (disjoint rows; each thread adds its
+    column sums into a vector of its own); the cost is one pass over ``n`` plus the stored weights."""
     d, radius = np.zeros(n), np.zeros(n)
+    cols = np.zeros((nt, n))
     dd, dr = np.zeros(n + 1), np.zeros(n + 1)  # range adds: += at the start, -= past the end
-    for q in range(seg.shape[0]):
+    for q in range(seg.shape[0]):  # the shared segments: a few weights each, on one thread
         r0, m, k0, k1, c0, rs = seg[q, 0], seg[q, 1], seg[q, 2], seg[q, 3], seg[q, 4], seg[q, 5]
+        if rs != 0:
+            continue
         for k in range(k0, k1):
             off = offs[k]
-            if rs == 0:
-                w = coef[c0 + k - k0]
+            w = coef[c0 + k - k0]
+            if off == 0:
+                dd[r0] += w
+                dd[r0 + m] -= w
+            elif w != 0.0:
+                a = 0.5 * abs(w)
+                dr[r0] += a  # the rows r0 .. r0 + m - 1
+                dr[r0 + m] -= a
+                c_lo, c_hi = max(r0 + off, 0), min(r0 + m + off, n)  # their columns r0 + off .. r0 + m - 1 + off
+                if c_hi > c_lo:  # (a weight below the run's rtol may stand for a column past an end)
+                    dr[c_lo] += a
+                    dr[c_hi] -= a
+    for q in prange(seg.shape[0]):  # the rows with weights of their own
+        r0, m, k0, k1, c0, rs = seg[q, 0], seg[q, 1], seg[q, 2], seg[q, 3], seg[q, 4], seg[q, 5]
+        if rs == 0:
+            continue
+        mine = cols[numba.get_thread_id()]
+        for k in range(k0, k1):
+            off = offs[k]
+            for r in range(m):
+                w = coef[c0 + (k - k0) * rs + r]
                 if off == 0:
-                    dd[r0] += w
-                    dd[r0 + m] -= w
-                elif w != 0.0:
+                    d[r0 + r] += w
+                elif w != 0.0 and 0 <= r0 + r + off < n:  # (a zero's column may lie outside the operator)
                     a = 0.5 * abs(w)
-                    dr[r0] += a  # the rows r0 .. r0 + m - 1
-                    dr[r0 + m] -= a
-                    c_lo, c_hi = max(r0 + off, 0), min(r0 + m + off, n)  # their columns r0 + off .. r0 + m - 1 + off
-                    if c_hi > c_lo:  # (a weight below the run's rtol may stand for a column past an end)
-                        dr[c_lo] += a
-                        dr[c_hi] -= a
-            else:
-                for r in range(m):
-                    w = coef[c0 + (k - k0) * rs + r]
-                    if off == 0:
-                        d[r0 + r] += w
-                    elif w != 0.0 and 0 <= r0 + r + off < n:  # (a zero's column may lie outside the operator)
-                        a = 0.5 * abs(w)
-                        radius[r0 + r] += a
-                        radius[r0 + r + off] += a
+                    radius[r0 + r] += a
+                    mine[r0 + r + off] += a
     acc_d = acc_r = 0.0
     for i in range(n):
         acc_d += dd[i]
         acc_r += dr[i]
+        s = acc_r
+        for t in range(nt):
+            s += cols[t, i]
         d[i] += acc_d
-        radius[i] += acc_r
+        radius[i] += s
     return _disc_ends(d, radius)
 
 
@@ -409,9 +428,10 @@ class CompiledEuler:
         """The ends ``(low, high)`` of the Gershgorin discs of the operator's symmetric part: every
         eigenvalue of ``L`` has its real part between them (Bendixson, with Gershgorin's theorem on
         ``(L + L^T)/2``). From the stored layout: a lattice operator's costs a pass over ``n``."""
+        nt = numba.get_num_threads()
         if self.format == "csr":
-            return csr_gershgorin(self.indptr, self.indices, self.data)  # type: ignore[no-any-return]
-        return segment_gershgorin(self.seg, self.offsets, self.coef, self.n)  # type: ignore[no-any-return]
+            return csr_gershgorin(self.indptr, self.indices, self.data, nt)  # type: ignore[no-any-return]
+        return segment_gershgorin(self.seg, self.offsets, self.coef, self.n, nt)  # type: ignore[no-any-return]
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
