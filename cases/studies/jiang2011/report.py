@@ -532,8 +532,19 @@ def _machine(q: RunQuery) -> Lines:
             f"- CPU: {_cpu()}; {os.cpu_count()} logical cores; {platform.system()} {platform.release().split('-')[0]}",
             "- " + ", ".join(f"{k} {val}" for k, val in sorted(v.items())),
             "- thread settings: " + ", ".join(f"{k}={val or 'unset'}" for k, val in threads.items())
-            + (f"; BLAS/OpenMP pools: {pools}" if pools else "")
-            + "; every run is serial (one process, DOLFINx on one MPI rank)", ""]
+            + (f"; BLAS/OpenMP pools: {pools}" if pools else ""),
+            "- " + _at_once(q.runs), ""]
+
+
+def _at_once(runs: pd.DataFrame) -> str:
+    """How the runs shared the machine (``concurrent_runs``), in words."""
+    c = pd.to_numeric(runs.get("concurrent_runs", pd.Series(dtype=float)), errors="coerce").dropna()
+    most = int(c.max()) if len(c) else 1
+    if most <= 1:
+        return "every run alone (one process, one MPI rank for DOLFINx)"
+    return (f"{most} runs at a time (the process pool of `run-all`, one per core), each on one thread and one MPI "
+            "rank: the CPU times of memory-bound solves (EFG's and FEM's LU solves, FO-SSPH's wide stencils) include "
+            "sharing the memory bandwidth; `heatbench run-all --executor serial` times each run alone")
 
 
 def _cpu() -> str:
