@@ -24,8 +24,9 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    loads the modules), the growth of both, and
    both extrapolated to 10^6 particles (issue target: <= 20 s and 6 GiB); 10^6 itself is run
    when the extrapolated time (at least linear from the largest size) is at most 30 s and its
-   memory a quarter of the machine's, or with ``--million`` (measured 2026-12-15 on the shared
-   2-core machine: fo-ssph 42.5 s and 9.5 GiB, sph 68 s and 9.4 GiB).
+   memory a quarter of the machine's, or with ``--million`` (measured 2026-12-15 on the 2-core
+   machine, after the in-place free block and product compaction: sph 21.4 s and 5.23 GiB, fo-ssph
+   32 s and 5.23 GiB under load 2.5; before them 68 s and 9.4 GiB, 42.5 s and 9.5 GiB).
 5. **EFG set-up** on the plate, 41 x 41 to 317 x 317 nodes (about 10^5), each size in a fresh
    process, while the extrapolated time of the next size fits 60 s (the largest run is stated);
    growth of time and memory (target: linear; issue: 10^5 nodes in <= 60 s).
