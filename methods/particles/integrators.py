@@ -311,8 +311,7 @@ class NumbaEuler(ExplicitEuler):
                 k = min(chooser.chunk(nt), C.shape[0] - done)
                 numba.set_num_threads(nt)
                 start = time.perf_counter()
-                for j in range(done, done + k):
-                    op._call(state.u, state.buf, C[j], h, 1)
+                op._call(state.u, state.buf, C[done:done + k], h, k)  # one compiled call, a row per step
                 chooser.record(nt, (time.perf_counter() - start) / k)
                 done += k
         finally:

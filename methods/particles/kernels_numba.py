@@ -53,11 +53,13 @@ _CONTRACT = {"contract"}
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT)
-def csr_euler(indptr, indices, data, u, c, h, steps, buf):  # pragma: no cover - compiled
-    """``steps`` explicit Euler steps ``u <- u + h (L u + c)``, ``L`` in CSR; ``buf`` is
-    scratch of ``u``'s size; the result is in ``u``."""
+def csr_euler(indptr, indices, data, u, C, h, steps, buf):  # pragma: no cover - compiled
+    """``steps`` explicit Euler steps ``u <- u + h (L u + c)``, ``L`` in CSR, ``c`` the row
+    ``s % len(C)`` of ``C`` at step ``s`` (one row: constant); ``buf`` is scratch of ``u``'s
+    size; the result is in ``u``."""
     n = u.size
     for s in range(steps):
+        c = C[s % C.shape[0]]
         if s % 2 == 0:
             src, dst = u, buf
         else:
@@ -164,7 +166,7 @@ def _own1(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compi
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT, boundscheck=False)
-def segment_euler(seg, groups, offs, coef, up, bp, pad, c, h, steps, tile, acc_size):  # pragma: no cover - compiled
+def segment_euler(seg, groups, offs, coef, up, bp, pad, C, h, steps, tile, acc_size):  # pragma: no cover - compiled
     """``steps`` explicit Euler steps with ``L`` as row segments (see :class:`CompiledEuler`):
     segment ``q`` is rows ``r0 = seg[q, 0]`` to ``r0 + m`` (``m = seg[q, 1]``) on the offsets
     ``offs[k0:k1]`` (``seg[q, 2:4]``), with the weight of row ``r0 + r`` on offset ``k`` at
@@ -174,6 +176,7 @@ def segment_euler(seg, groups, offs, coef, up, bp, pad, c, h, steps, tile, acc_s
     scratch of the same layout; the result is in ``up``."""
     ng = groups.size - 1
     for s in range(steps):
+        c = C[s % C.shape[0]]
         if s % 2 == 0:
             src, dst = up, bp
         else:
@@ -390,8 +393,14 @@ class CompiledEuler:
         return int(self._bytes + 4 * 8 * self.n)
 
     def _call(self, u: FloatArray, buf: FloatArray, c: FloatArray, h: float, steps: int) -> None:
+        """``steps`` steps on the padded state ``u`` (scratch ``buf``); ``c`` one affine part for every
+        step, or one row per step (shape ``(steps, n)``)."""
         if steps < 0:
             raise ValueError(f"steps={steps!r} must not be negative")
+        if c.ndim == 1:
+            c = c.reshape(1, -1)
+        elif steps and c.shape[0] != steps:
+            raise ValueError(f"{c.shape[0]} rows of c for {steps} steps")
         if self.format == "csr":
             csr_euler(self.indptr, self.indices, self.data, u, c, h, steps, buf)
         else:
