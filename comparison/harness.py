@@ -609,10 +609,11 @@ def run_batches(batches: Sequence[Batch], executor: str = "serial", *, workers: 
     if executor != "serial":
         items.sort(key=lambda bi: -work_estimate(bi[0].jobs[bi[1]]))
     at_once = concurrency(executor, len(items), workers, scheduler)
-    jobs = [dataclasses.replace(b.jobs[i], concurrency=at_once) for b, i in items]
-    if executor != "serial":  # a worker gets the class as this process has it registered (at run time, say)
-        jobs = [j if j.solver_class is not None else dataclasses.replace(j, solver_class=registered_class(j.solver))
-                for j in jobs]
+    # a worker gets each class as this process has it registered (at run time, say)
+    pooled = executor != "serial"
+    jobs = [dataclasses.replace(j, concurrency=at_once, solver_class=j.solver_class or
+                                (registered_class(j.solver) if pooled else None))
+            for j in (b.jobs[i] for b, i in items)]
     total = sum(len(b.jobs) for b in batches)
     bar = _progress(total, total - len(items), progress and _is_root())
 

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .executors import default_workers
+
 #: The palette: the i-th solver (registered solvers by sorted name, then any other name) gets
 #: ``COLOURS[i]`` (beyond them, a hue a golden angle from the last) and ``MARKERS[i % len(MARKERS)]``.
 COLOURS = (
@@ -347,10 +349,7 @@ _POOL: Executor | None = None
 def workers() -> int:
     """How many worker processes draw figures: ``HEATBENCH_FIGURE_WORKERS`` where it is set, else two,
     never more than the cores this process may use; 1 or fewer: the figures are drawn in this process."""
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        usable = os.cpu_count() or 1
+    usable = default_workers()
     wanted = os.environ.get(WORKERS_ENV, "").strip()
     return min(int(wanted), usable) if wanted.isdigit() else min(2, usable)
 

@@ -808,7 +808,7 @@ def _machine_section(runs: pd.DataFrame) -> list[Block]:
     lines = [f"- {platform.system()} {platform.machine()}, {os.cpu_count()} cores",
              "- " + ", ".join(f"{k} {val}" for k, val in sorted(v.items())),
              "- thread settings: " + ", ".join(f"{k}={val or 'unset'}" for k, val in threads.items())]
-    at_once = _concurrency(runs)
+    at_once = concurrency_counts(runs)
     if at_once:
         lines.append("- runs at once: " + ", ".join(f"{k} ({n} runs)" for k, n in at_once.items())
                      + (". With more than one, each run had a core and one thread of its own and shared the memory "
@@ -818,7 +818,7 @@ def _machine_section(runs: pd.DataFrame) -> list[Block]:
     return [Heading(2, "Machine and versions"), Text("\n".join(lines))]
 
 
-def _concurrency(runs: pd.DataFrame) -> dict[int, int]:
+def concurrency_counts(runs: pd.DataFrame) -> dict[int, int]:
     """How many runs ran how many at once (``concurrent_runs``; runs stored before it existed are left out)."""
     if "concurrent_runs" not in runs:
         return {}

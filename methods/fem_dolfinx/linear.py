@@ -24,7 +24,7 @@ import shlex
 from collections.abc import Mapping
 from typing import Any
 
-from comparison.solver import ParameterError
+from comparison.solver import ParameterError, _is_number
 
 #: Unknowns per process up to which :func:`default_options` factorises (a 2D plate at 321 x 321
 #: is 1e5; a 3D cube of 46^3 the same, whose LU fill is already ~50 times the matrix's)
@@ -97,14 +97,6 @@ def parse_options(text: str | Mapping[str, Any] | None) -> dict[str, str]:
         else:
             raise ParameterError(f"petsc_options: {w!r} is neither name=value nor -name [value]")
     return out
-
-
-def _is_number(w: str) -> bool:
-    try:
-        float(w)
-    except ValueError:
-        return False
-    return True
 
 
 def _value(v: Any) -> str:

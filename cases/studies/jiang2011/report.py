@@ -38,7 +38,15 @@ from comparison import metrics, plots
 from comparison.checks import Check, checks_frame
 from comparison.query import RunQuery, finest
 from comparison.registry import get_problem, register_report
-from comparison.report import TOLERANCES, cost_table, fmt, md_table, solution_scale, work_precision_table
+from comparison.report import (
+    TOLERANCES,
+    concurrency_counts,
+    cost_table,
+    fmt,
+    md_table,
+    solution_scale,
+    work_precision_table,
+)
 
 from . import figures, tables
 from .checks import FULL, QUICK, Tolerances, figure3_checks, figure7_checks, table1_checks, table2_checks
@@ -140,6 +148,16 @@ def _csv(df: pd.DataFrame, path: Path, float_format: str = "%.10g") -> None:
 
 def _img(name: str, alt: str) -> Lines:
     return [f"![{alt}]({name})", ""]
+
+
+def _convergence_grid(conv: pd.DataFrame, out: Path, problems: Sequence[str], stem: str, drawings: plots.Drawings,
+                      alt: str, csv: str | None = None) -> tuple[list[str], Lines]:
+    """The printed convergence table as ``{csv or stem}.csv`` and the grid of every problem that has rows as
+    ``{stem}.png`` (drawn by ``drawings``): the problems shown, and the figure's lines."""
+    _csv(tables.convergence_printed(conv), out / f"{csv or stem}.csv")
+    shown = [p for p in problems if (conv["problem"] == p).any()]
+    drawings.submit(figures.convergence_grid, conv, shown, out / f"{stem}.png", "convergence")
+    return shown, _img(f"{stem}.png", alt)
 
 
 @dataclass(frozen=True)
@@ -448,10 +466,9 @@ def _space_section(space: pd.DataFrame, out: Path, problems: Sequence[str], draw
     if space.empty:
         return lines + ["No time-converged runs in this study.", ""]
     lines += [text("beyond-space"), ""]
-    _csv(tables.convergence_printed(space), out / "convergence_time_converged.csv")
-    shown = [p for p in problems if (space["problem"] == p).any()]
-    drawings.submit(figures.convergence_grid, space, shown, out / "convergence_time_converged.png", "convergence")
-    lines += _img("convergence_time_converged.png", "time-converged convergence of every solver on every problem")
+    shown, grid = _convergence_grid(space, out, problems, "convergence_time_converged", drawings,
+                                    "time-converged convergence of every solver on every problem")
+    lines += grid
     for problem in shown:
         lines += [f"### `{problem}` (time-converged)", "", _order_table(space[space["problem"] == problem]), ""]
     return lines
@@ -538,8 +555,7 @@ def _machine(q: RunQuery) -> Lines:
 
 def _at_once(runs: pd.DataFrame) -> str:
     """How the runs shared the machine (``concurrent_runs``), in words."""
-    c = pd.to_numeric(runs.get("concurrent_runs", pd.Series(dtype=float)), errors="coerce").dropna()
-    most = int(c.max()) if len(c) else 1
+    most = max(concurrency_counts(runs), default=1)
     if most <= 1:
         return "every run alone (one process, one MPI rank for DOLFINx)"
     return (f"{most} runs at a time (the process pool of `run-all`, one per core), each on one thread and one MPI "
@@ -609,10 +625,9 @@ def _convergence_section(conv: pd.DataFrame, out: Path, problems: Sequence[str],
     if conv.empty:
         return lines + ["No finished runs.", ""]
     lines += [text("convergence"), ""]
-    _csv(tables.convergence_printed(conv), out / "convergence_all.csv")
-    shown = [p for p in problems if (conv["problem"] == p).any()]
-    drawings.submit(figures.convergence_grid, conv, shown, out / "convergence.png", "convergence")
-    lines += _img("convergence.png", "convergence of every solver on every problem")
+    shown, grid = _convergence_grid(conv, out, problems, "convergence", drawings,
+                                    "convergence of every solver on every problem", csv="convergence_all")
+    lines += grid
     if quick:  # two resolutions and sub-second runs: the timings say little
         lines += [text("convergence-quick"), ""]
     else:
