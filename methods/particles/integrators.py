@@ -712,7 +712,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     if scale > 0.0:
         lo, r_lo, hi, r_hi = (lo - 1.0) / h, r_lo / h, (hi - 1.0) / h, r_hi / h
     low, high = lo - r_lo, hi + r_hi
-    return complex(low if abs(low) >= abs(high) else high, 0.0), how, products
+    return _farther(low, high), how, products
 
 
 def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, float]:
@@ -756,7 +756,7 @@ def stability_estimate(system: SemiDiscrete, dt: float | None = None, method: st
     :func:`integrate` finds it there and the harness counts it as set-up time, not solve time.
     """
     est = system.stability
-    if est is not None and (est.how != "gershgorin" or (dt is not None and _within(dt, method, est.eigenvalue))):
+    if est is not None and (est.how != "gershgorin" or (dt is not None and _within(dt, stable_step(method, est.eigenvalue)))):
         return est
     start = time.perf_counter()
     op = system.stability_operator if system.stability_operator is not None else system.L
@@ -767,8 +767,8 @@ def stability_estimate(system: SemiDiscrete, dt: float | None = None, method: st
     before = est.seconds if est is not None else 0.0  # a bound found before that did not suffice
     if dt is not None and est is None and op.shape[0] > 64:
         low, high = gershgorin_bounds(op, kernel)
-        lam = complex(low if abs(low) >= abs(high) else high, 0.0)
-        if lam.real <= 0.0 and _within(dt, method, lam):
+        lam = _farther(low, high)
+        if lam.real <= 0.0 and _within(dt, stable_step(method, lam)):
             system.stability = StabilityEstimate(lam, "gershgorin", 0, time.perf_counter() - start)
             return system.stability
     lam, how, k = dominant_eigenvalue(op, kernel)
@@ -776,9 +776,14 @@ def stability_estimate(system: SemiDiscrete, dt: float | None = None, method: st
     return system.stability
 
 
-def _within(dt: float, method: str, lam: complex) -> bool:
-    """``dt`` within the explicit ``method``'s stability limit for the eigenvalue ``lam``."""
-    return dt <= stable_step(method, lam) * (1 + 1e-6)
+def _within(dt: float, limit: float) -> bool:
+    """``dt`` within the stability ``limit`` (to a relative 1e-6: a step given as the limit passes)."""
+    return dt <= limit * (1 + 1e-6)
+
+
+def _farther(low: float, high: float) -> complex:
+    """The end of a real interval of eigenvalues farthest from zero, as the dominant eigenvalue."""
+    return complex(low if abs(low) >= abs(high) else high, 0.0)
 
 
 def stable_step(method: str, lam: complex) -> float:
@@ -820,7 +825,7 @@ def _step_size(system: SemiDiscrete, method: str, dt: float | None, times: Float
             if not math.isfinite(limit) or limit <= 0:
                 raise ParameterError(f"{method}: no stable explicit step (dominant eigenvalue {lam:.4g}); set dt")
             return safety * limit
-        if dt > limit * (1 + 1e-6) and not allow_unstable:
+        if not _within(dt, limit) and not allow_unstable:
             raise ParameterError(
                 f"dt={dt:g} exceeds the {method} stability limit {limit:.4g} (dominant eigenvalue "
                 f"{lam.real:.4g}{lam.imag:+.4g}i); lower dt, leave it unset, or set allow_unstable=true"
