@@ -660,10 +660,10 @@ class SplitSolver(ParticleSolver):
 
     def conduction(self, T: FloatArray, q: FloatArray) -> FloatArray:
         kT = self._k_T(T)
-        G, rows, n = self.G, self.neumann_rows, self.ps.n
+        rows, n = self.neumann_rows, self.ps.n
         out = np.zeros(n)
         if self.aligned:
-            phi = np.zeros((len(G), n))
+            phi = np.zeros((len(self._G), n))
             if q.size:
                 phi[self._axis, self.fb.particle] = self._sign * q
             for a, Ga in enumerate(self._G):
