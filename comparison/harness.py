@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import platform
 import signal
@@ -66,8 +67,10 @@ Field = Callable[[np.ndarray, float], Any]
 _VERSION_PACKAGES = ("numpy", "scipy", "scikit-fem", "fenics-dolfinx", "dolfinx-solver-real", "pandas")
 
 
+@functools.cache
 def library_versions() -> str:
-    """JSON of the Python and library versions that produced a run."""
+    """JSON of the Python and library versions that produced a run (read once per process:
+    ``importlib.metadata`` scans the installed distributions at every call, about 2 ms)."""
     out = {"python": platform.python_version(), "heatbench": _version("heatbench")}
     for pkg in _VERSION_PACKAGES:
         v = _version(pkg)

@@ -65,6 +65,23 @@ def evaluate_field(f: Field, x: npt.ArrayLike, t: float) -> FloatArray:
     return np.full(n, float(f))
 
 
+#: Fractions of the end time at which :func:`varies_in_time` compares a field with its value at
+#: ``t = 0`` (irrational, so that no periodic data with a period that divides ``t_end`` hides).
+TIME_PROBES = (0.3183098861837907, 0.7071067811865476, 1.0)
+
+
+def varies_in_time(f: Any, x: npt.ArrayLike, t_end: float) -> bool:
+    """Whether the field ``f`` (a number or a callable ``f(x, t)``) changes with ``t`` at the points
+    ``x`` (shape ``(dim, n)``): its values at :data:`TIME_PROBES` of ``t_end`` against those at 0.
+
+    A solver that finds data constant evaluates them once instead of at every step."""
+    x = np.asarray(x, dtype=float)
+    if not callable(f) or x.size == 0:
+        return False
+    ref = evaluate_field(f, x, 0.0)
+    return any(not np.array_equal(evaluate_field(f, x, c * t_end), ref) for c in TIME_PROBES)
+
+
 def _check_field(value: Any, what: str) -> None:
     if callable(value):
         return

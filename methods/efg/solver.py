@@ -38,7 +38,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from comparison.problem import SIDE_NAMES, Box, Dirichlet, Neumann, Problem
+from comparison.problem import SIDE_NAMES, TIME_PROBES, Box, Dirichlet, Neumann, Problem
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
@@ -251,6 +251,7 @@ class EFGSolver(Solver):
             self._constraints(problem, axes, p)
         else:
             self._mesh_constraints(problem, p)
+        self._g_fixed = self._constant_g(problem.t_end)
 
         neighbours = self._assemble(problem, axes, p)
         self._factors: dict[tuple[float, float], Any] = {}
@@ -635,7 +636,20 @@ class EFGSolver(Solver):
 
     # -- time-dependent data -----------------------------------------------------------
     def _g(self, t: float) -> FloatArray:
-        """Constraint right-hand side ``g(t)``: averages of each side's own value over the hats."""
+        """Constraint right-hand side ``g(t)``: averages of each side's own value over the hats
+        (evaluated once where the Dirichlet data do not change in time)."""
+        return self._g_fixed if self._g_fixed is not None else self._g_at(t)
+
+    def _constant_g(self, t_end: float) -> FloatArray | None:
+        """``g`` as one read-only array if it is the same at ``TIME_PROBES`` of ``t_end`` as at 0
+        (the test of :func:`comparison.problem.varies_in_time`), else None."""
+        g0 = self._g_at(0.0)
+        if any(not np.array_equal(self._g_at(c * t_end), g0) for c in TIME_PROBES):
+            return None
+        g0.flags.writeable = False
+        return g0
+
+    def _g_at(self, t: float) -> FloatArray:
         if self.C.shape[0] == 0:
             return np.zeros(0)
         if self._g_blocks is None:

@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import sparse
 
-from comparison.problem import Convection, Neumann, Problem, Radiation, evaluate_field
+from comparison.problem import Convection, Neumann, Problem, Radiation, evaluate_field, varies_in_time
 
 from . import operators as ops
 from .kernels import Kernel
@@ -195,10 +195,10 @@ class BoundaryFluxes:
         conds = [cond for _, _, cs in self.groups for cond in cs]
         self.radiation = any(isinstance(cond, Radiation) for cond in conds)
         t_end = problem.t_end
-        self.time_dependent = any(_varies(f, xs, t_end) for _, xs, cs in self.groups for cond in cs
+        self.time_dependent = any(varies_in_time(f, xs, t_end) for _, xs, cs in self.groups for cond in cs
                                   for f in _fields(cond))
         #: whether the coefficient of T (convection's h) changes with time
-        self.varying_coefficient = any(_varies(cond.h, xs, t_end) for _, xs, cs in self.groups for cond in cs
+        self.varying_coefficient = any(varies_in_time(cond.h, xs, t_end) for _, xs, cs in self.groups for cond in cs
                                        if isinstance(cond, Convection))
 
     @property
@@ -257,15 +257,6 @@ def _fields(cond: Any) -> tuple[Any, ...]:
     if isinstance(cond, Radiation):
         return (cond.emissivity, cond.ambient)
     return ()
-
-
-def _varies(f: Any, x: FloatArray, t_end: float) -> bool:
-    """Whether the field ``f`` changes with ``t`` at the points ``x``."""
-    if not callable(f) or x.shape[1] == 0:
-        return False
-    ref = evaluate_field(f, x, 0.0)
-    return any(not np.array_equal(evaluate_field(f, x, t), ref)
-               for t in (0.3183098861837907 * t_end, 0.7071067811865476 * t_end, t_end))
 
 
 # -- split methods ----------------------------------------------------------------------------------

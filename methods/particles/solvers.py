@@ -75,7 +75,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import sparse
 
-from comparison.problem import Box, Dirichlet, Problem, evaluate_field
+from comparison.problem import Box, Dirichlet, Problem, evaluate_field, varies_in_time
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
@@ -128,17 +128,6 @@ FEATURES = frozenset({"convection", "radiation", "flux-sum", "k(x)", "heat-capac
                       "domain:disk", "domain:annulus", "domain:polygon", "domain:gmshdomain"})
 #: ``SemiDiscrete`` takes ``affine_at`` (c at several times at once) where the integrators know it.
 _AFFINE_AT = "affine_at" in {f.name for f in dataclasses.fields(SemiDiscrete)}
-
-
-def _time_dependent(f: Any, x: FloatArray, t_end: float) -> bool:
-    """Whether the field ``f`` (number or callable) changes with ``t`` at the points ``x``."""
-    if not callable(f) or x.shape[1] == 0:
-        return False
-    ref = np.asarray(f(x, 0.0), dtype=float)
-    for t in (0.3183098861837907 * t_end, 0.7071067811865476 * t_end, t_end):
-        if not np.array_equal(np.asarray(f(x, t), dtype=float), ref):
-            return True
-    return False
 
 
 def _split_columns(L: sparse.csr_matrix, free: npt.NDArray[np.intp], fixed: npt.NDArray[np.intp],
@@ -453,9 +442,9 @@ class ParticleSolver(Solver):
     def _boundary_time_dependent(self) -> bool:
         pr, t_end = self.problem, self.problem.t_end
         for cond, on in self.dirichlet_parts:
-            if _time_dependent(cond.value, self._xf[:, on], t_end):
+            if varies_in_time(cond.value, self._xf[:, on], t_end):
                 return True
-        return self.fluxes.time_dependent or _time_dependent(pr.source, self.ps.x, t_end)
+        return self.fluxes.time_dependent or varies_in_time(pr.source, self.ps.x, t_end)
 
     # -- the semi-discrete system on the free particles -----------------------------------
     def _semi_discrete(self) -> SemiDiscrete:
