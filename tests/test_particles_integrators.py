@@ -12,6 +12,7 @@ from methods.particles.integrators import (
     METHODS,
     RK4,
     ExplicitEuler,
+    Exponential,
     FusedEuler,
     NumbaEuler,
     SemiDiscrete,
@@ -222,7 +223,10 @@ def _exact_linear(L: sparse.spmatrix, c: np.ndarray, u0: np.ndarray, t: float) -
     return (expm(t * aug) @ np.concatenate([u0, [1.0]]))[:n]
 
 
-def test_exponential_is_exact_for_constant_affine() -> None:
+@pytest.mark.parametrize("dense", [True, False])
+def test_exponential_is_exact_for_constant_affine(dense: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if not dense:  # the action expm_multiply, which the cost model does not pick at this size
+        monkeypatch.setattr(Exponential, "DENSE_MAX", 0)
     L = _laplacian_1d(40)
     c = np.cos(np.linspace(0, 2, 40))
     u0 = np.linspace(-1, 1, 40)
@@ -231,6 +235,25 @@ def test_exponential_is_exact_for_constant_affine() -> None:
     for k, t in enumerate(times):
         ref = _exact_linear(L, c, u0, t)
         assert np.abs(values[k] - ref).max() < 1e-9 * np.abs(ref).max()  # expm_multiply's tolerance
+
+
+def test_exponential_cost_model_and_paths_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The dense path where it is cheap (the 1D slab's size and steps), the action on a large 2D
+    operator, and the two giving the same states with time-dependent data."""
+    L1 = _laplacian_1d(80)
+    assert Exponential(_system(L1, np.zeros(80)), 0.1).dense_is_cheaper(0.1)  # 1 ms dense against 100 ms
+    big = sparse.kronsum(_laplacian_1d(60), _laplacian_1d(60), format="csr")  # 3600 unknowns: beyond DENSE_MAX
+    assert not Exponential(_system(big, np.zeros(3600)), 0.1).dense_is_cheaper(0.1)
+    n = 30
+    L = (_laplacian_1d(n) + sparse.diags([-5.0 * (n + 1), 5.0 * (n + 1)], [-1, 0], shape=(n, n))).tocsr()  # upwind drift
+    x = np.linspace(0, 1, n)
+    system = SemiDiscrete(n=n, rhs=lambda t, u: L @ u + np.sin(3 * t) * x, L=L,
+                          affine=lambda t: np.sin(3 * t) * x, affine_constant=False, stability_operator=L)
+    u0, times = np.cos(x), np.array([0.01, 0.05])
+    dense, _ = integrate(system, u0, times, "exponential", dt=0.005)
+    monkeypatch.setattr(Exponential, "DENSE_MAX", 0)
+    action, _ = integrate(system, u0, times, "exponential", dt=0.005)
+    assert np.abs(dense - action).max() < 1e-11 * np.abs(action).max()  # two exponentials to round-off (2^-53 each)
 
 
 @pytest.mark.parametrize("method, order", [("euler", 1.0), ("rk4", 4.0), ("theta", 1.0)])

@@ -49,6 +49,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg
 from scipy import sparse
 from scipy.sparse import linalg as spla
 
@@ -443,19 +444,51 @@ class Exponential(Stepper):
                0 & 0 \\end{pmatrix}\\right) \\begin{pmatrix} u_n \\\\ 1 \\end{pmatrix}.
 
     Exact in time for a constant ``c``, which :meth:`advance` then takes in one step.
+
+    Where it costs less (:meth:`dense_is_cheaper`: small systems, long steps), the exponential is
+    the dense ``scipy.linalg.expm`` (Al-Mohy & Higham 2009, scaling and squaring) instead of the
+    action ``expm_multiply``, whose products grow with ``h ||L||_1``: on the 1D slab
+    (n = 80, ``h ||L||_1`` = 2600) 1 ms against 100 ms, the two agreeing to 1e-13.
     """
 
     linear_only = True
+    #: Flop rate and time of one sparse product (its Python overhead included) for the cost
+    #: model of :meth:`dense_is_cheaper`; the largest system the dense path takes (8 n^2 bytes).
+    DENSE_FLOPS = 5e9
+    PRODUCT_S = 10e-6
+    DENSE_MAX = 2000
 
     def __init__(self, system: SemiDiscrete, dt: float) -> None:
         super().__init__(system, dt)
         self.L = sparse.csr_matrix(system.L)
+        self.norm_1 = float(abs(self.L).sum(axis=0).max()) if self.L.nnz else 0.0
+        self._dense: FloatArray | None = None
+
+    def dense_is_cheaper(self, h: float) -> bool:
+        """Whether the dense exponential of the ``(n+1)^2`` augmented matrix is estimated to cost
+        less than ``expm_multiply``: about ``2 n^3 (log2(h ||L||_1) + 10)`` flops (squarings and a
+        degree-13 Pade approximant) against about ``1.3 h ||L||_1`` sparse products (measured)."""
+        n = self.system.n + 1
+        if n > self.DENSE_MAX:
+            return False
+        hn = h * self.norm_1
+        dense = 2.0 * n**3 * (math.log2(max(hn, 1.0)) + 10.0) / self.DENSE_FLOPS
+        action = max(1.3 * hn, 10.0) * (self.PRODUCT_S + 2e-9 * (self.L.nnz + n))
+        return dense < action
 
     def step(self, t: float, u: FloatArray, h: float) -> FloatArray:
         c = self.system.c(t + h / 2)
-        aug = sparse.bmat([[self.L, sparse.csr_matrix(c[:, None])], [None, sparse.csr_matrix((1, 1))]], format="csr")
         self.steps += 1
-        return spla.expm_multiply(h * aug, np.concatenate([u, [1.0]]))[: self.system.n]
+        v = np.concatenate([u, [1.0]])
+        n = self.system.n
+        if self.dense_is_cheaper(h):
+            if self._dense is None:
+                self._dense = np.zeros((n + 1, n + 1))
+                self._dense[:n, :n] = self.L.toarray()
+            self._dense[:n, n] = c
+            return (scipy.linalg.expm(h * self._dense) @ v)[:n]
+        aug = sparse.bmat([[self.L, sparse.csr_matrix(c[:, None])], [None, sparse.csr_matrix((1, 1))]], format="csr")
+        return spla.expm_multiply(h * aug, v)[:n]
 
     def advance(self, u: FloatArray, t0: float, t1: float, h: float) -> FloatArray:
         if self.system.affine_constant:  # exact in time: one step per output interval
