@@ -35,6 +35,9 @@ once per step size, and again only when :math:`\\beta` at the facet quadrature p
 (an ``h(x, t)`` that varies in time). *Nonlinear problems* (k(T), k(x, T), radiation) run Newton
 iterations every step (Jacobian :math:`M/\\Delta t + \\theta (K(T) + C(T) - \\partial B/\\partial T)`) or
 Picard (the conductivity lagged, :math:`C` left out; the boundary flux linearised by its derivative).
+Their matrices are assembled element by element onto the fixed sparsity pattern of the element DOFs
+(:class:`Pattern`, :class:`ElementForms`), as vectors of entries there, and each correction solves
+with the free block of the Jacobian, taken by a precomputed index map (:class:`Block`, ``splu``).
 
 Data (parameter ``data``; the same definitions as ``fem-dolfinx``'s). Every integral, over cells
 and over facets, uses the quadrature rule of degree ``quadrature_degree`` (default: twice the
@@ -230,19 +233,145 @@ def assemble(integrand: Callable[..., Any], basis: Any, **coefficients: FloatArr
 
 # -- quadrature operators: the forms as sparse matrices --------------------------------------
 @dataclass(frozen=True)
+class Pattern:
+    """The sparsity pattern of the matrices assembled on a Lagrange basis: every pair :math:`(i, j)` of
+    DOFs of a common element, in CSR order (rows ascending, columns ascending in each row).
+
+    M, K(T), C(T) and Newton's Jacobian all live on it, so each is the vector of its entries on
+    the pattern (``entries``), and sums of them are sums of vectors. Built from the element DOFs,
+    not from computed values (a gradient, or an entry, can be exactly zero).
+    """
+
+    n: int  # the number of DOFs: the matrices are n x n
+    rows: IntArray  # the row of each entry
+    cols: IntArray  # the column of each entry
+    indptr: IntArray  # CSR row pointers
+
+    @classmethod
+    def of(cls, element_dofs: IntArray, n: int) -> Pattern:
+        """The pattern of the elements' DOFs ``element_dofs`` (``(n_basis, n_elements)``) among ``n`` DOFs."""
+        dofs = np.asarray(element_dofs, dtype=np.int64)
+        keys = np.unique((dofs[:, None, :] * n + dofs[None, :, :]).ravel())
+        rows, cols = np.divmod(keys, n)
+        return cls(int(n), rows, cols, np.searchsorted(rows, np.arange(n + 1)))
+
+    @property
+    def nnz(self) -> int:
+        return int(self.rows.size)
+
+    def position(self, i: IntArray, j: IntArray) -> IntArray:
+        """The index of entry :math:`(i, j)` in the entries (ValueError where it is not in the pattern)."""
+        keys = self.rows * self.n + self.cols
+        wanted = np.asarray(i, dtype=np.int64) * self.n + np.asarray(j, dtype=np.int64)
+        at = np.minimum(np.searchsorted(keys, wanted), self.nnz - 1)
+        if not np.array_equal(keys[at], wanted):
+            raise ValueError("entries outside the sparsity pattern of the element DOFs")
+        return at
+
+    def entries(self, A: sp.spmatrix) -> FloatArray:
+        """The entries of the sparse matrix ``A`` on the pattern (zero where ``A`` has none)."""
+        coo = sp.coo_matrix(A)
+        return np.bincount(self.position(coo.row, coo.col), weights=coo.data, minlength=self.nnz)
+
+    def matrix(self, entries: FloatArray) -> sp.csr_matrix:
+        """The CSR matrix with ``entries`` on the pattern."""
+        return sp.csr_matrix((entries, self.cols, self.indptr), shape=(self.n, self.n))
+
+    def matvec(self, entries: FloatArray, x: FloatArray) -> FloatArray:
+        """:math:`(A x)_i = \\sum_j A_{ij} x_j` for the matrix A with ``entries``."""
+        return np.bincount(self.rows, weights=entries * x[self.cols], minlength=self.n)
+
+
+@dataclass(frozen=True)
+class Block:
+    """The square block :math:`A_{II}` (``A[I][:, I]``) of the matrices on a :class:`Pattern`, for the
+    DOFs ``I``: which entries it takes, in CSC order, and a CSC matrix of that fixed structure
+    whose values are replaced at each :meth:`solve` (so nothing is indexed or checked again)."""
+
+    take: IntArray  # the pattern entries of the block, column by column
+    matrix: sp.csc_matrix
+
+    @classmethod
+    def of(cls, pattern: Pattern, dofs: IntArray) -> Block:
+        """The block of ``pattern`` on the rows and columns ``dofs`` (ascending)."""
+        local = np.full(pattern.n, -1, dtype=np.int64)
+        local[dofs] = np.arange(len(dofs))
+        r, c = local[pattern.rows], local[pattern.cols]
+        inside = np.flatnonzero((r >= 0) & (c >= 0))
+        take = inside[np.lexsort((r[inside], c[inside]))]
+        indptr = np.searchsorted(c[take], np.arange(len(dofs) + 1))
+        structure = (np.zeros(take.size), r[take].astype(np.int32), indptr.astype(np.int32))
+        return cls(take, sp.csc_matrix(structure, shape=(len(dofs),) * 2))
+
+    def values(self, entries: FloatArray) -> FloatArray:
+        """The block's values, column by column, from a matrix's ``entries`` on the pattern."""
+        return entries[self.take]
+
+    def solve(self, entries: FloatArray, b: FloatArray) -> FloatArray:
+        """:math:`A_{II}^{-1} b` (``splu``) for the matrix A with ``entries`` on the pattern."""
+        self.matrix.data = self.values(entries)
+        return spla.splu(self.matrix).solve(b)
+
+
+@dataclass(frozen=True)
+class ElementForms:
+    """The forms element by element, summed onto a :class:`Pattern`: the basis functions of each element
+    at its quadrature points, and the pattern entry of each element matrix entry.
+
+    An element matrix is a product over the element's quadrature points, e.g.
+    :math:`K^e_{ab} = \\sum_q w_q k_q \\nabla\\phi_a\\cdot\\nabla\\phi_b (x_q)`; entry :math:`(a, b)` of element e
+    adds to :math:`(\\text{dofs}[a, e], \\text{dofs}[b, e])` (``position[e, a, b]``). These are the sums of
+    :class:`QuadratureOperators`' products :math:`G^T W G` taken element by element.
+    """
+
+    pattern: Pattern
+    value: FloatArray  # (n_elements, n_basis, n_qp): phi_a at the element's quadrature points
+    grad: FloatArray  # (dim, n_elements, n_basis, n_qp), or (0, ...) without gradients
+    weights: FloatArray  # (n_elements, n_qp)
+    position: IntArray  # (n_elements, n_basis, n_basis)
+
+    def per_element(self, f: FloatArray) -> FloatArray:
+        """The weights times ``f`` (given at all quadrature points), one row per element."""
+        return self.weights * np.reshape(f, self.weights.shape)
+
+    def summed(self, local: FloatArray) -> FloatArray:
+        """The entries on the pattern of the sum of the element matrices ``local`` (``(n_elements, n_basis, n_basis)``)."""
+        return np.bincount(self.position.ravel(), weights=local.ravel(), minlength=self.pattern.nnz)
+
+    def weighted_mass(self, c: FloatArray) -> FloatArray:
+        """The entries of :math:`\\int c\\,\\phi_j\\phi_i`."""
+        wc = self.per_element(c)[:, None, :]
+        return self.summed((self.value * wc) @ self.value.transpose(0, 2, 1))
+
+    def conduction(self, kq: FloatArray) -> FloatArray:
+        """The entries of :math:`\\int k\\,\\nabla\\phi_j\\cdot\\nabla\\phi_i`."""
+        wk = self.per_element(kq)[None, :, None, :]
+        return self.summed(np.sum((self.grad * wk) @ self.grad.transpose(0, 1, 3, 2), axis=0))
+
+    def conduction_derivative(self, dkq: FloatArray, grad_T: FloatArray) -> FloatArray:
+        """The entries of :math:`\\int k'\\,\\phi_j\\,\\nabla T\\cdot\\nabla\\phi_i`, with ``grad_T`` (``(dim, n_qp_total)``)
+        the gradient of :math:`T_h` at the quadrature points."""
+        c = self.per_element(dkq)[None] * grad_T.reshape((-1,) + self.weights.shape)
+        return self.summed(np.sum(self.grad * c[:, :, None, :], axis=0) @ self.value.transpose(0, 2, 1))
+
+
+@dataclass(frozen=True)
 class QuadratureOperators:
     """Values and gradients of the basis at all quadrature points, as sparse matrices.
 
     With :math:`x_q` the quadrature points and :math:`w_q` their weights (Jacobian included),
     ``value[q, j] = phi_j(x_q)`` and ``grad[d][q, j] = d phi_j / d x_d (x_q)``, so that
     :math:`T_h(x_q) = (\\text{value}\\,T)_q` and any form is a weighted product, e.g.
-    :math:`\\int f v \\approx \\text{value}^T (w f)`.
+    :math:`\\int f v \\approx \\text{value}^T (w f)`. With ``elements`` (:class:`ElementForms`, built
+    for a :class:`Pattern`) the matrices are assembled element by element onto the pattern, and
+    their entries there are at hand (``*_entries``) for sums without sparse-matrix arithmetic.
     """
 
     value: sp.csr_matrix
     grad: tuple[sp.csr_matrix, ...]
     weights: FloatArray
     points: FloatArray  # (dim, n_quadrature_points)
+    elements: ElementForms | None = None
 
     def load(self, f: FloatArray) -> FloatArray:
         """:math:`\\int f\\,\\phi_i` for ``f`` given at the quadrature points."""
@@ -251,25 +380,37 @@ class QuadratureOperators:
     def weighted_mass(self, c: FloatArray) -> sp.csr_matrix:
         """:math:`\\int c\\,\\phi_j\\phi_i` for ``c`` given at the quadrature points (over facets: the
         derivative of :math:`\\int q(T_h)\\phi_i\\,ds` with ``c`` = dq/dT)."""
+        if self.elements is not None:
+            return self.elements.pattern.matrix(self.elements.weighted_mass(c))
         return (self.value.T @ sp.diags(self.weights * c) @ self.value).tocsr()
 
     def conduction(self, kq: FloatArray) -> sp.csr_matrix:
         """:math:`K_{ij} = \\int k\\,\\nabla\\phi_j\\cdot\\nabla\\phi_i` with ``kq`` = k at the quadrature points."""
+        if self.elements is not None:
+            return self.elements.pattern.matrix(self.elements.conduction(kq))
         W = sp.diags(self.weights * kq)
         return sum((G.T @ W @ G for G in self.grad), sp.csr_matrix((self.value.shape[1],) * 2)).tocsr()
 
     def conduction_derivative(self, dkq: FloatArray, T: FloatArray) -> sp.csr_matrix:
         """:math:`C_{ij} = \\int k'(T)\\,\\phi_j\\,\\nabla T\\cdot\\nabla\\phi_i`: the derivative of
         :math:`K(T)T` beyond :math:`K(T)` (Newton's Jacobian is :math:`K(T) + C(T)`)."""
+        if self.elements is not None:
+            return self.elements.pattern.matrix(self.conduction_derivative_entries(dkq, T))
         out = sp.csr_matrix((self.value.shape[1],) * 2)
         for G in self.grad:
             out = out + G.T @ sp.diags(self.weights * dkq * (G @ T)) @ self.value
         return out.tocsr()
 
+    def conduction_derivative_entries(self, dkq: FloatArray, T: FloatArray) -> FloatArray:
+        """:meth:`conduction_derivative` as its entries on the pattern of ``elements``."""
+        assert self.elements is not None
+        return self.elements.conduction_derivative(dkq, np.stack([G @ T for G in self.grad]))
 
-def quadrature_operators(basis: Any, gradients: bool = True) -> QuadratureOperators:
+
+def quadrature_operators(basis: Any, gradients: bool = True, pattern: Pattern | None = None) -> QuadratureOperators:
     """Build :class:`QuadratureOperators` from a scikit-fem ``Basis`` or ``FacetBasis``
-    (``gradients=False``: values only, enough for loads)."""
+    (``gradients=False``: values only, enough for loads and weighted masses); with a ``pattern``
+    (of the cell basis, for a ``FacetBasis`` too) also its :class:`ElementForms` on that pattern."""
     dofs = basis.element_dofs  # (n_basis, n_elements)
     n_basis, n_elem = dofs.shape
     n_qp = basis.dx.shape[1]
@@ -281,13 +422,18 @@ def quadrature_operators(basis: Any, gradients: bool = True) -> QuadratureOperat
         return sp.coo_matrix((values.ravel(), (rows.ravel(), cols.ravel())), shape=shape).tocsr()
 
     phi = [basis.basis[i][0] for i in range(n_basis)]
-    value = matrix(np.stack([np.asarray(f) for f in phi]))
+    values = np.stack([np.asarray(f) for f in phi])  # (n_basis, n_elements, n_qp)
+    value = matrix(values)
     dim = basis.mesh.dim()
-    grad: tuple[sp.csr_matrix, ...] = ()
-    if gradients:
-        grad = tuple(matrix(np.stack([np.asarray(f.grad)[d] for f in phi])) for d in range(dim))
+    grads = np.stack([np.asarray(f.grad) for f in phi], axis=1) if gradients else np.zeros((0,) + values.shape)
+    grad = tuple(matrix(g) for g in grads)  # grads: (dim, n_basis, n_elements, n_qp)
     points = np.asarray(basis.global_coordinates()).reshape(dim, -1)
-    return QuadratureOperators(value, grad, np.asarray(basis.dx).ravel(), points)
+    weights = np.asarray(basis.dx)
+    elements = None
+    if pattern is not None:
+        position = pattern.position(dofs.T[:, :, None], dofs.T[:, None, :])
+        elements = ElementForms(pattern, values.transpose(1, 0, 2), grads.transpose(0, 2, 1, 3), weights, position)
+    return QuadratureOperators(value, grad, weights.ravel(), points, elements)
 
 
 # -- data: as fields at the quadrature points, or interpolated first ---------------------------
@@ -614,9 +760,15 @@ class FemSkfem(LagrangeFem):
         self.dirichlet_dofs = np.flatnonzero(mask)
         self.free_dofs = np.flatnonzero(~mask)
 
-        self.ops = quadrature_operators(self.basis, gradients=problem.has_nonlinear_conductivity)
+        #: the pattern every matrix of the Newton iterations lives on (only these iterations need it)
+        self.pattern = None if problem.is_linear else Pattern.of(self.basis.element_dofs, self.basis.N)
+        self.ops = quadrature_operators(self.basis, gradients=problem.has_nonlinear_conductivity, pattern=self.pattern)
         self.M = self.mass_matrix()
         self.K = None if problem.has_nonlinear_conductivity else self.conduction_matrix()
+        if self.pattern is not None:
+            self.free_block = Block.of(self.pattern, self.free_dofs)
+            self.mass_entries = self.pattern.entries(self.M)
+            self.conduction_entries_fixed = None if self.K is None else self.pattern.entries(self.K)
         self.parts = [self.flux_part(side) for side in problem.flux_sides
                       if not all(is_insulation(c) for c in problem.flux_conditions(side))]
         # the load holds the source, the prescribed fluxes and, for a linear problem, q_0 of the affine ones
@@ -678,7 +830,7 @@ class FemSkfem(LagrangeFem):
         else:
             facets = self.part_facets[side]
         basis = skfem.FacetBasis(self.mesh, self.basis.elem, facets=facets, intorder=self.quadrature_degree)
-        ops = quadrature_operators(basis, gradients=False)
+        ops = quadrature_operators(basis, gradients=False, pattern=self.pattern)
         conditions = self.problem.flux_conditions(side)
         if self.params["data"] == "interpolation":
             dofs = self.boundary_dofs(side)
@@ -755,9 +907,18 @@ class FemSkfem(LagrangeFem):
         """:math:`K(T)` and :math:`k'(T_h)` at the quadrature points (None for a k independent of T)."""
         if self.K is not None:
             return self.K, None
+        K, dk = self.conduction_entries(T)
+        assert self.pattern is not None
+        return self.pattern.matrix(K), dk
+
+    def conduction_entries(self, T: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """:meth:`conduction` with :math:`K(T)` as its entries on :attr:`pattern` (a nonlinear problem)."""
+        if self.conduction_entries_fixed is not None:
+            return self.conduction_entries_fixed, None
         problem, ops = self.problem, self.ops
+        assert ops.elements is not None
         Tq = ops.value @ T
-        return ops.conduction(problem.conductivity(Tq, ops.points)), problem.d_conductivity(Tq, ops.points)
+        return ops.elements.conduction(problem.conductivity(Tq, ops.points)), problem.d_conductivity(Tq, ops.points)
 
     def boundary_flux(self, t: float, T: FloatArray) -> FloatArray:
         """:math:`B(t, T) = \\sum_\\Gamma \\int q(x, t, T_h)\\,\\phi_i\\,ds` over the temperature-dependent fluxes."""
@@ -767,6 +928,15 @@ class FemSkfem(LagrangeFem):
         """:math:`\\partial B/\\partial T = \\sum_\\Gamma \\int \\partial_T q(x, t, T_h)\\,\\phi_j\\phi_i\\,ds`."""
         return sum((part.ops.weighted_mass(part.flux_derivative(t, T)) for part in self.exchange_parts),
                    sp.csr_matrix((self.basis.N,) * 2)).tocsr()
+
+    def boundary_flux_derivative_entries(self, t: float, T: FloatArray) -> FloatArray:
+        """:meth:`boundary_flux_derivative` as its entries on :attr:`pattern`."""
+        assert self.pattern is not None
+        total = np.zeros(self.pattern.nnz)
+        for part in self.exchange_parts:
+            assert part.ops.elements is not None
+            total += part.ops.elements.weighted_mass(part.flux_derivative(t, T))
+        return total
 
     def nonlinear_step(
         self, T_old: FloatArray, h: float, theta: float, t_old: float, t: float, g: FloatArray, F_theta: FloatArray,
@@ -780,13 +950,18 @@ class FemSkfem(LagrangeFem):
 
         Newton starts from ``start`` (default ``T_old``; BDF2 passes :math:`T^n`, ``T_old`` being its
         lagged state). Returns the new state and the number of iterations.
+
+        Every matrix is the vector of its entries on :attr:`pattern` (M, K(T), C(T), dB/dT and J alike),
+        and the correction solves with the block :math:`J_{II}` of the free DOFs (:class:`Block`).
         """
         I, D = self.free_dofs, self.dirichlet_dofs
+        pattern, block = self.pattern, self.free_block
+        assert pattern is not None
         tol, newton = self.params["nonlinear_tol"], self.params["nonlinear_solver"] == "newton"
         exchange = bool(self.exchange_parts)
         N_old: FloatArray | float = 0.0
         if theta < 1.0:
-            N_old = self.conduction(T_old)[0] @ T_old
+            N_old = pattern.matvec(self.conduction_entries(T_old)[0], T_old)
             if exchange:
                 N_old = N_old - self.boundary_flux(t_old, T_old)
         T = (T_old if start is None else start).copy()
@@ -794,22 +969,21 @@ class FemSkfem(LagrangeFem):
         if I.size == 0:
             return T, 0
         for it in range(1, self.params["max_iterations"] + 1):
-            K, dk = self.conduction(T)
-            R = self.M @ (T - T_old) / h + theta * (K @ T) + (1.0 - theta) * N_old - F_theta
-            J = self.M / h + theta * K
+            K, dk = self.conduction_entries(T)
+            R = self.M @ (T - T_old) / h + theta * pattern.matvec(K, T) + (1.0 - theta) * N_old - F_theta
+            J = self.mass_entries / h + theta * K
             if newton and dk is not None:
-                J = J + theta * self.ops.conduction_derivative(dk, T)
+                J += theta * self.ops.conduction_derivative_entries(dk, T)
             if exchange:
                 R = R - theta * self.boundary_flux(t, T)
-                J = J - theta * self.boundary_flux_derivative(t, T)
-            J = J.tocsr()
-            delta = spla.spsolve(J[I][:, I].tocsc(), -R[I])
+                J -= theta * self.boundary_flux_derivative_entries(t, T)
+            delta = block.solve(J, -R[I])
             T[I] += delta
             update = float(np.max(np.abs(delta), initial=0.0))
             if not np.isfinite(update):
                 break
             if update <= tol * max(1.0, float(np.max(np.abs(T)))):
-                self._nnz = J[I][:, I].nnz
+                self._nnz = int(np.count_nonzero(block.values(J)))  # as scipy's sums, which drop exact zeros
                 return T, it
         raise ConvergenceError(
             f"{self.name}: {self.params['nonlinear_solver']} did not converge in {self.params['max_iterations']} "

@@ -245,6 +245,40 @@ def test_nonlinear_path_matches_linear_path():
     assert np.abs(a.at(0.05) - linear.exact(a.points, 0.05)).max() > 1e-5
 
 
+@pytest.mark.parametrize("cell, degree", [("interval", 1), ("triangle", 2), ("quadrilateral", 2)])
+def test_element_assembly_on_the_pattern_matches_the_triple_products(cell, degree):
+    # K(T), C(T) and the Jacobian's free block from ElementForms (element matrices summed onto the
+    # fixed pattern) against the sparse products G^T W G of the quadrature operators, at random k_q
+    import scipy.sparse as sp
+    import skfem
+
+    from methods.fem_skfem import Block, Pattern, lagrange_element, quadrature_operators, structured_mesh
+
+    box = Box((0.0,) * DIM_OF[cell], (1.0,) * DIM_OF[cell])
+    basis = skfem.Basis(structured_mesh(box, 5, cell), lagrange_element(cell, degree), intorder=2 * degree)
+    pattern = Pattern.of(basis.element_dofs, basis.N)
+    ops = quadrature_operators(basis, pattern=pattern)
+    elements = ops.elements
+    kq, dkq, T = RNG.uniform(0.5, 2.0, ops.weights.size), RNG.normal(size=ops.weights.size), RNG.normal(size=basis.N)
+    W = sp.diags(ops.weights * kq)
+    K = sum(G.T @ W @ G for G in ops.grad)
+    C = sum(G.T @ sp.diags(ops.weights * dkq * (G @ T)) @ ops.value for G in ops.grad)
+    M = ops.value.T @ sp.diags(ops.weights) @ ops.value
+    J = M / 0.1 + 0.5 * (K + C)
+    free = np.arange(1, basis.N - 1)
+    block = Block.of(pattern, free)
+    J_entries = elements.weighted_mass(np.ones_like(kq)) / 0.1 + 0.5 * (
+        elements.conduction(kq) + ops.conduction_derivative_entries(dkq, T))
+    block.matrix.data = block.values(J_entries)
+    # the same sums of products of O(1) numbers in another order: round-off, a few ulps of the largest entry
+    tol = 1e-13 * abs(J).max()
+    assert abs(pattern.matrix(elements.conduction(kq)) - K).max() < tol
+    assert abs(ops.conduction_derivative(dkq, T) - C).max() < tol
+    assert abs(block.matrix - J.tocsr()[free][:, free]).max() < tol
+    # the pattern holds every pair of DOFs of an element, so each product's entries lie on it
+    assert pattern.nnz >= K.nnz and np.array_equal(pattern.matrix(pattern.entries(K)).toarray(), K.toarray())
+
+
 def test_nonconvergence_is_a_clear_error():
     with pytest.raises(ConvergenceError, match="did not converge in 2 iterations"):
         run(nonlinear_problem(), 11, degree=1, dt=1.0, nonlinear_solver="picard", max_iterations=2)
