@@ -62,10 +62,16 @@ class RunQuery:
         self.runs = runs.drop(columns="_o").reset_index(drop=True)
         self.values = values
         self.store = study.store
-        self._probe = probes.set_index(["run_id", "probe", "t"]).sort_index()
+        probes = probes.sort_values(["run_id", "probe", "t"], kind="stable")
+        self._probe_t = probes["t"].to_numpy(dtype=float)
+        self._probe_columns = {c: probes[c].to_numpy() for c in probes.columns if c not in ("run_id", "probe", "t")}
+        #: (run_id, probe) -> the slice of its rows in the sorted probe columns
+        self._probe_rows = {key: slice(int(rows[0]), int(rows[-1]) + 1)
+                            for key, rows in probes.groupby(["run_id", "probe"], sort=False).indices.items()}
         lines = values[values["kind"] == "line"]
         self._lines = {k: g.sort_values(["t", "s"]) for k, g in lines.groupby(["run_id", "probe"], sort=False)}
         self._by_problem = {p: g for p, g in self.runs.groupby("problem", sort=False)}
+        self._by_solver = {key: g for key, g in self.runs.groupby(["problem", "solver"], sort=False)}
         self._fields: dict[str, dict[str, np.ndarray] | None] = {}
 
     def order_key(self, solver: str) -> tuple[int, str]:
@@ -80,9 +86,8 @@ class RunQuery:
         pass ``where``, that have the output time ``has_time`` or exactly the output times
         ``times``. Runs without values (failures) pass the time filters, so that their
         status can fill a table's cell."""
-        r = self._by_problem.get(problem, self.runs.iloc[:0])
-        if solver is not None:
-            r = r[r["solver"] == solver]
+        empty = self.runs.iloc[:0]
+        r = self._by_problem.get(problem, empty) if solver is None else self._by_solver.get((problem, solver), empty)
         if resolution is not None:
             r = r[r["resolution"] == resolution]
         if where is not None:
@@ -109,12 +114,13 @@ class RunQuery:
     # -- values -------------------------------------------------------------------------
     def probe(self, run_id: str, probe: str, t: float, column: str = "value") -> float:
         """``column`` (``value``, ``exact``, ``abs_error``) of a run at a probe and time; NaN if absent."""
-        try:
-            hit = self._probe.loc[(run_id, probe)]
-        except KeyError:
+        rows = self._probe_rows.get((run_id, probe))
+        if rows is None:
             return math.nan
-        near = hit[np.abs(hit.index.to_numpy(dtype=float) - t) < TIME_TOL]
-        return float(near[column].iloc[0]) if len(near) else math.nan
+        if column not in self._probe_columns:
+            raise KeyError(column)
+        near = np.flatnonzero(np.abs(self._probe_t[rows] - t) < TIME_TOL)
+        return float(self._probe_columns[column][rows][near[0]]) if near.size else math.nan
 
     def line(self, run_id: str, line: str) -> pd.DataFrame:
         """The samples of a run along a line (columns ``t, s, value, exact``...), by time and arc length."""
