@@ -83,7 +83,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field
+from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field, varies_in_time
 from comparison.registry import register_reference, register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError
@@ -793,6 +793,15 @@ class FemSkfem(LagrangeFem):
             values[dofs] = evaluate_field(cond.value, self.doflocs[:, dofs], t)
         return values[self.dirichlet_dofs]
 
+    def _constant_dirichlet(self, t_end: float) -> FloatArray | None:
+        """The Dirichlet values as one read-only array where no part's data change in time
+        (:func:`comparison.problem.varies_in_time`), else None: evaluated once, not at every step."""
+        if any(varies_in_time(cond.value, self.doflocs[:, dofs], t_end) for cond, dofs in self.dirichlet_parts):
+            return None
+        g = self.dirichlet_values(0.0)
+        g.flags.writeable = False
+        return g
+
     def mass_matrix(self) -> sp.csr_matrix:
         """:math:`M = m(\\phi_j, \\phi_i)` (:func:`mass_integrand`); a heat capacity that is one number
         scales scikit-fem's ``mass``."""
@@ -1004,11 +1013,12 @@ class FemSkfem(LagrangeFem):
         t_old = 0.0
         T_prev = T  # T^{n-1}, for BDF2
         X_old = self.exchange(0.0) if problem.is_linear else None
+        g_fixed = self._constant_dirichlet(problem.t_end)
         for step in self.steps():
             t, h, theta, out = step.t, step.h, step.theta, step.out
             F_new = F_old if self._steady_load else self.load(t)
             F_theta = theta * F_new + (1.0 - theta) * F_old
-            g = self.dirichlet_values(t)
+            g = g_fixed if g_fixed is not None else self.dirichlet_values(t)
             # the old state of the step: T^n, or BDF2's T^n + lag (T^n - T^{n-1}) (methods.fem_common.Step)
             T_lagged = T + step.lag * (T - T_prev) if step.lag else T
             T_prev = T
