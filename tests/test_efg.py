@@ -11,8 +11,8 @@ import pytest
 from support import Run, build, convergence, sine_problem
 from support import run as run_solver
 
-from comparison import Box, Dirichlet, Material, Neumann, ParameterError, Problem, get_problem, get_solver
-from methods.efg import EFGSolver, basis_exponents, gauss_grid, monomials, shape_matrix, weight_function
+from comparison import Box, Dirichlet, Disk, Material, Neumann, ParameterError, Problem, get_problem, get_solver
+from methods.efg import CellPattern, EFGSolver, basis_exponents, cell_blocks, gauss_grid, monomials, shape_matrix, weight_function
 
 run = partial(run_solver, EFGSolver)  # run(problem, resolution, **params): construct, set up, solve
 built = partial(build, EFGSolver)  # built(problem, resolution, **params): an EFGSolver set up, not solved
@@ -254,6 +254,47 @@ def test_nonlinear_conductivity_newton_and_picard(case):
     assert np.abs(newton.values - picard.values).max() < 1e-8  # same discrete problem, tolerance 1e-10
     assert (newton.nonlinear_solver, picard.nonlinear_solver) == ("newton", "picard")
     assert newton.nonlinear_iterations < picard.nonlinear_iterations  # Newton converges faster
+
+
+def test_assembly_map_equals_the_cell_blocks():
+    """``P @ [v_1, v_2]`` of :meth:`CellPattern.assembly_map` is the cell-by-cell assembly of both terms."""
+    rng = np.random.default_rng(7)
+    n, K, nq, batches = 12, 4, 3, (5, 7)
+    # K distinct nodes per cell, about one in five not meeting it
+    cells = [(np.argsort(rng.random((nc, n)), axis=1)[:, :K], rng.random((nc, K)) < 0.8) for nc in batches]
+    pattern = CellPattern(cells, n)
+    # two terms, (left, right) of 2 and of 1 components, each one array per batch
+    terms = [tuple([rng.standard_normal((c, nc, nq, K)) for nc in batches] for _ in "LR") for c in (2, 1)]
+    values = [[rng.uniform(0.5, 2.0, (nc, nq)) for nc in batches] for _ in terms]
+    direct = sum(pattern.assemble([cell_blocks(L, R, v) for L, R, v in zip(left, right, vs)])
+                 for (left, right), vs in zip(terms, values))
+    mapped = pattern.assembly_map(terms) @ np.concatenate([v.ravel() for vs in values for v in vs])
+    assert np.abs(mapped - direct).max() < 1e-13 * np.abs(direct).max()  # the same sums, in another order
+
+
+@pytest.mark.parametrize("bc", ["lagrange", "penalty"])
+@pytest.mark.parametrize("case", ["1d", "disk"])
+def test_precomputed_k_of_T_assembly_equals_the_direct_one(case, bc):
+    """At random parameters (so random u, grad u at the Gauss points) the maps and the cached system
+    pattern give the matrices and the system of the cell-by-cell assembly and of the COO system."""
+    if case == "1d":
+        prob = get_problem("nonlinear-1d-b")
+    else:  # k(x, T) with its exact dk/dT (a central difference would amplify the round-off of u by 1e6)
+        material = Material(lambda x, T: 1 + 0.5 * x[0] ** 2 + 0.2 * T**2, 1.0, lambda x, T: 0.4 * T)
+        prob = Problem("k(x, T)", Disk(), material, {"boundary": Dirichlet(0.0)}, 1.0, (0.1,))
+    s = built(prob, 9, bc=bc)
+    assert s._maps is not None  # the maps' path (the disk's saddle point, 111 unknowns, is sparse, the others dense)
+    a = np.random.default_rng(1).uniform(0.5, 1.5, s.n)
+    s._kmax = 3.0  # the penalty's max|K_ij| (solve() takes it from K(a_0))
+    fast = s._conductivity_data(a), *s._tangent(a)
+    s._maps, s._batches = None, list(s._cell_batches())  # the blocks of the cells, summed per iteration
+    direct = s._conductivity_data(a), *s._tangent(a)
+    for f, d in zip(fast, direct):
+        assert np.abs(f - d).max() < 1e-12 * np.abs(d).max()  # sums over the cells' Gauss points in another order
+    S, factor = s._patterned_system(direct[1])
+    S_direct, factor_direct = s._system(s._pattern.matrix(direct[1]))
+    S = S if isinstance(S, np.ndarray) else S.toarray()
+    assert factor == factor_direct and np.array_equal(S, S_direct.toarray())  # the same entries, summed alike
 
 
 def test_nonconvergence_is_a_clear_error():

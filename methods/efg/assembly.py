@@ -3,7 +3,10 @@
 * :func:`cell_blocks` -- the dense ``K x K`` block of each background cell;
 * :func:`assemble_cells` -- ``sum_q w_q L_I(x_q) R_J(x_q)`` summed cell by cell into a sparse
   matrix (capacity, conductivity, Newton's ``dk/dT`` term);
-* :class:`CellPattern` -- the sparsity of all node pairs sharing a cell, for fast reassembly;
+* :class:`CellPattern` -- the sparsity of all node pairs sharing a cell, for fast reassembly,
+  and the linear map from values at the Gauss points to the data on it (:meth:`CellPattern.assembly_map`);
+* :class:`SumPattern` -- the pattern of a sum of parts with fixed patterns (a saddle-point system),
+  assembled by writing the parts' data, sparse (CSC) or dense;
 * :func:`sum_sparse`, :class:`SparseSum` -- sums of sparse matrices through few COO conversions.
 """
 
@@ -57,6 +60,65 @@ class CellPattern:
     def matrix(self, data: FloatArray) -> sp.csr_matrix:
         """The CSR matrix with this pattern and ``data``."""
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+    def map_size(self, n_q: list[int], terms: int = 1) -> int:
+        """The entries of :meth:`assembly_map` of ``terms`` terms (``n_q`` Gauss points per cell of each batch)."""
+        return terms * sum(int(pair.sum()) * nq for pair, nq in zip(self.pairs, n_q))
+
+    def assembly_map(self, terms: list[tuple[list[FloatArray], list[FloatArray]]]) -> sp.csr_matrix:
+        r"""The matrix ``P`` with ``P @ [v_1, v_2, ...] = sum_t assemble(cell_blocks(L_t, R_t, v_t))``.
+
+        Each term ``t`` is a pair ``(left, right)`` of lists of ``(c, n_c, n_q, K)`` functions,
+        one per batch; its values ``v_t`` at the Gauss points go batch after batch, in each batch
+        cell-major (the rows of ``v_b.ravel()``), and the terms' values follow one another. ``P``
+        has one row per non-zero of the pattern and one column per term and Gauss point,
+        ``P_(IJ),tq = sum_c L_t,c,I(x_q) R_t,c,J(x_q)``: a matrix whose entries are
+        ``sum_q w_q k_q L_I R_J`` is reassembled as one product ``P @ (w k)``.
+        """
+        rows, cols, values = [], [], []
+        offset = 0
+        for left, right in terms:
+            for pos, pair, L, R in zip(self.positions, self.pairs, left, right):
+                _, nc, nq, _ = L.shape
+                cell, i, j = np.nonzero(pair)  # each pair's cell and places, in the order of pos
+                products = sum(L[d][cell, :, i] * R[d][cell, :, j] for d in range(L.shape[0]))  # (n_pairs, n_q)
+                rows.append(np.repeat(pos, nq))
+                cols.append((offset + cell[:, None] * nq + np.arange(nq)).ravel())
+                values.append(products.ravel())
+                offset += nc * nq
+        index = (np.concatenate(rows), np.concatenate(cols))
+        return sp.csr_matrix((np.concatenate(values), index), shape=(self.nnz, offset))
+
+
+class SumPattern:
+    """The pattern of a matrix summed from parts whose patterns are fixed, and where each part's
+    entries go: the matrix is assembled by writing the parts' data, with no COO conversion.
+
+    ``parts`` gives the ``(rows, cols)`` of each part's entries in the whole matrix (no
+    repeated entry within a part; parts may overlap). ``dense``: assemble a dense
+    (Fortran-ordered, as LAPACK takes it) array instead of a CSC matrix.
+    """
+
+    def __init__(self, shape: tuple[int, int], parts: list[tuple[IntArray, IntArray]], dense: bool = False) -> None:
+        self.shape, self.dense = shape, dense
+        keys = [np.asarray(cols, dtype=np.int64) * shape[0] + np.asarray(rows) for rows, cols in parts]  # column-major
+        if dense:
+            self.positions, self.size = keys, shape[0] * shape[1]
+            return
+        unique = np.unique(np.concatenate(keys))
+        self.positions = [np.searchsorted(unique, k) for k in keys]
+        self.size = unique.size
+        self.indices = (unique % shape[0]).astype(np.int32)
+        self.indptr = np.searchsorted(unique // shape[0], np.arange(shape[1] + 1)).astype(np.int32)
+
+    def assemble(self, values: list[FloatArray]) -> sp.csc_matrix | FloatArray:
+        """The sum of the parts with entries ``values`` (one array per part, in its entries' order)."""
+        data = np.zeros(self.size)
+        for pos, v in zip(self.positions, values):
+            data[pos] += v  # unique positions within a part
+        if self.dense:
+            return data.reshape(self.shape, order="F")
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
 def assemble_cells(

@@ -30,12 +30,13 @@ Choices beyond method-spec 3.5 (each a parameter):
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.lapack import dgetrf, dgetrs
 from scipy.spatial import cKDTree
 
 from comparison.problem import SIDE_NAMES, TIME_PROBES, Box, Dirichlet, Neumann, Problem
@@ -45,7 +46,7 @@ from comparison.solver import ParameterError, Solver
 from comparison.timestep import fixed_step, implicit_step
 
 from ..fem_common import TIME_INTEGRATORS, march
-from .assembly import CellPattern, SparseSum, assemble_cells, cell_blocks, sum_sparse
+from .assembly import CellPattern, SparseSum, SumPattern, assemble_cells, cell_blocks, sum_sparse
 from .mls import BASES, SUPPORTS, WEIGHTS, hat_functions, mls_shape_functions, pad_neighbours, query_neighbours, shape_matrix
 from .quadrature import gauss_cells, gauss_grid, segment_points, triangle_cells, vci_correction
 
@@ -54,6 +55,14 @@ IntArray = npt.NDArray[np.intp]
 
 #: Evaluation points per batch: bounds the memory of the padded (n, K, m) arrays.
 CHUNK = 8192
+#: Largest system of a k(T) iteration factorised dense. Measured (LU and one solve): LAPACK 12,
+#: 43 and 60 us at 43, 83 and 100 unknowns, SuperLU 60 and 71 us at 43 and 83 (its set-up and
+#: ordering dominate), 103 us at 163 where LAPACK takes 0.2-0.9 ms.
+DENSE_MAX = 100
+#: Largest number of entries of the maps that reassemble K(a) and the Newton term from the
+#: values at the Gauss points (:class:`PointMaps`, about 12 bytes an entry); above it the blocks
+#: are summed cell by cell at every iteration instead.
+MAP_ENTRIES = 1 << 22
 
 
 def _lu(A: sp.spmatrix) -> Any:
@@ -62,6 +71,41 @@ def _lu(A: sp.spmatrix) -> Any:
     as SuperLU's default COLAMD but factorises and solves faster (``benchmarks/bench_efg.py``
     measures both orderings)."""
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
+
+
+class DenseLU:
+    """LAPACK's LU with partial pivoting of a dense matrix (overwritten), solved like SuperLU's factors."""
+
+    def __init__(self, A: FloatArray) -> None:
+        self.lu, self.piv, info = dgetrf(A, overwrite_a=True)
+        if info > 0:
+            raise RuntimeError("Factor is exactly singular")  # SuperLU's message
+
+    def solve(self, b: FloatArray) -> FloatArray:
+        return dgetrs(self.lu, self.piv, b)[0]
+
+
+def _factorize(S: sp.spmatrix | FloatArray) -> Any:
+    """The LU of a system assembled by :class:`SumPattern`: dense (:class:`DenseLU`) or sparse (:func:`_lu`)."""
+    return DenseLU(S) if isinstance(S, np.ndarray) else _lu(S)
+
+
+class PointMaps(NamedTuple):
+    r"""The Gauss points of all cells (batch after batch, cell-major) and the linear maps that
+    reassemble the k(T) matrices from values there, on the cell pattern (:class:`CellPattern`).
+
+    With ``psi = grad phi + xi`` the (VCI-corrected) test gradients, ``u`` and ``grad u`` at
+    the points from ``fields @ a`` and ``s_d = w dk/dT(x, u) d_d u`` (``s`` of shape ``(dim, n_q)``):
+    ``K(a).data = conduction @ (w k(x, u))``, ``(K(a) + N(a)).data = tangent @ [w k, s.ravel()]``
+    and ``N(a) a = tests_T @ (s u).ravel()``.
+    """
+
+    points: FloatArray  #: (dim, n_q)
+    weights: FloatArray  #: (n_q,)
+    fields: sp.csr_matrix  #: ((1 + dim) n_q, n): u_q, then d_d u_q at row (1 + d) n_q + q
+    tests_T: sp.csr_matrix  #: (n, dim n_q): psi_d,I(x_q) at column d n_q + q
+    conduction: sp.csr_matrix  #: (nnz, n_q): sum_d psi_d,I d_d phi_J at (IJ), q
+    tangent: sp.csr_matrix  #: (nnz, (1 + dim) n_q): conduction, then psi_d,I phi_J at (IJ), (1 + d) n_q + q
 
 
 @register_solver
@@ -254,6 +298,10 @@ class EFGSolver(Solver):
         self._g_fixed = self._constant_g(problem.t_end)
 
         neighbours = self._assemble(problem, axes, p)
+        self._maps = None if self._pattern is None else self._point_maps()
+        if self._maps is not None:
+            self._batches = []  # the maps hold what the iterations need
+        self._layout = None if self._pattern is None else self._system_layout()
         self._factors: dict[tuple[float, float], Any] = {}
         self._factorizations = 0
         self._has_load = problem.has_source or any(entry[4] for entry in self._flux)
@@ -730,20 +778,74 @@ class EFGSolver(Solver):
         """``grad phi_I + xi_I`` on the support of ``phi_I`` (VCI), else ``grad phi_I``."""
         return dphi if self.xi is None else dphi + self.xi[:, idx] * valid
 
+    def _point_maps(self) -> PointMaps | None:
+        """The :class:`PointMaps` of the cell batches, or None where they would exceed ``MAP_ENTRIES``."""
+        pattern, dim, n = self._pattern, self.dim, self.n
+        if pattern.map_size([b[2].shape[1] for b in self._batches], 2 + dim) > MAP_ENTRIES:
+            return None
+        tests, grads, phis = [], [], []
+        for _, _, w, idx, valid, phi, dphi, _ in self._batches:
+            cellwise = (dim, *w.shape, -1)
+            tests.append(self._test_gradients(idx, valid, dphi).reshape(cellwise))
+            grads.append(dphi.reshape(cellwise))
+            phis.append(phi.reshape(1, *w.shape, -1))
+        width = max(b[3].shape[1] for b in self._batches)  # the points' lists padded to one width
+        idx, valid, phi, dphi = (
+            np.concatenate(part, axis=1 if i == 3 else 0)
+            for i, part in enumerate(zip(*(pad_neighbours(b[3:7], width) for b in self._batches)))
+        )
+        test = self._test_gradients(idx, valid, dphi)
+        conduction = (tests, grads)  # sum_d psi_d,I d_d phi_J
+        newton = [([t[d : d + 1] for t in tests], phis) for d in range(dim)]  # psi_d,I phi_J
+        return PointMaps(
+            points=np.concatenate([b[7] for b in self._batches], axis=1),
+            weights=np.concatenate([b[2].ravel() for b in self._batches]),
+            fields=sp.vstack([shape_matrix(idx, valid, f, n) for f in (phi, *dphi)], format="csr"),
+            tests_T=sp.vstack([shape_matrix(idx, valid, test[d], n) for d in range(dim)]).T.tocsr(),
+            conduction=pattern.assembly_map([conduction]),
+            tangent=pattern.assembly_map([conduction, *newton]),
+        )
+
+    def _at_points(self, a: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``u^h`` ``(n_q,)`` and ``grad u^h`` ``(dim, n_q)`` at the Gauss points (:class:`PointMaps`)."""
+        fields = (self._maps.fields @ a).reshape(1 + self.dim, -1)
+        return fields[0], fields[1:]
+
     def _conductivity(self, a: FloatArray) -> sp.csr_matrix:
         """``K(a)_IJ = sum_q w_q k(x_q, u^h(x_q)) grad phi_I . grad phi_J``."""
         if self.K is not None:
             return self.K
+        return self._pattern.matrix(self._conductivity_data(a))
+
+    def _conductivity_data(self, a: FloatArray) -> FloatArray:
+        """The data of ``K(a)`` on the cell pattern: ``P_K (w_q k(x_q, u_q))`` (:class:`PointMaps`),
+        or without the maps the blocks of the cells summed."""
+        maps = self._maps
+        if maps is not None:
+            u, _ = self._at_points(a)
+            return maps.conduction @ (maps.weights * self.problem.conductivity(u, maps.points))
         blocks = []
         for _, _, w, idx, valid, phi, dphi, x in self._batches:
             nc, nq = w.shape
             k = self.problem.conductivity(np.sum(phi * a[idx], axis=1), x).reshape(nc, nq)
             test = self._test_gradients(idx, valid, dphi).reshape(self.dim, nc, nq, -1)
             blocks.append(cell_blocks(test, dphi.reshape(self.dim, nc, nq, -1), w * k))
-        return self._pattern.matrix(self._pattern.assemble(blocks))
+        return self._pattern.assemble(blocks)
 
-    def _newton_term(self, a: FloatArray) -> sp.csr_matrix:
-        """``sum_q w_q dk/dT(x_q, u_q) (grad phi_I . grad u_q) phi_J``: d(K(a) a)/da minus K(a)."""
+    def _tangent(self, a: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The data of ``d(K(a) a)/da = K(a) + N(a)`` on the cell pattern, and ``N(a) a``:
+        ``N(a)_IJ = sum_q w_q dk/dT(x_q, u_q) (psi_I . grad u_q) phi_J``, ``psi`` the test gradients."""
+        maps = self._maps
+        if maps is None:
+            N, N_a = self._newton_term(a)
+            return self._conductivity_data(a) + N, N_a
+        u, grad_u = self._at_points(a)
+        wk = maps.weights * self.problem.conductivity(u, maps.points)
+        s = maps.weights * self.problem.d_conductivity(u, maps.points) * grad_u  # (dim, n_q)
+        return maps.tangent @ np.concatenate([wk, s.ravel()]), maps.tests_T @ (s * u).ravel()
+
+    def _newton_term(self, a: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``N(a)`` of :meth:`_tangent` (its data) and ``N(a) a``, summed cell block by cell block."""
         blocks = []
         for _, _, w, idx, valid, phi, dphi, x in self._batches:
             nc, nq = w.shape
@@ -752,7 +854,8 @@ class EFGSolver(Solver):
             test = self._test_gradients(idx, valid, dphi)
             left = np.einsum("dnk,dn->nk", test, grad_u).reshape(1, nc, nq, -1)
             blocks.append(cell_blocks(left, phi.reshape(1, nc, nq, -1), w * dk))
-        return self._pattern.matrix(self._pattern.assemble(blocks))
+        data = self._pattern.assemble(blocks)
+        return data, self._pattern.matrix(data) @ a
 
     # -- the saddle-point / penalty system ------------------------------------------------
     def _system(self, A: sp.spmatrix) -> tuple[sp.csc_matrix, float]:
@@ -779,6 +882,35 @@ class EFGSolver(Solver):
     def _solve_system(self, A: sp.spmatrix, b: FloatArray, g: FloatArray) -> FloatArray:
         S, factor = self._system(A)
         return _lu(S).solve(self._rhs(b, g, factor))[: self.n]
+
+    def _system_layout(self) -> tuple[SumPattern, FloatArray]:
+        """The pattern of :meth:`_system` of a matrix ``A`` on the cell pattern, and the data of
+        its fixed part: the parts ``A``, ``s C``, ``s C^T`` of the saddle point and ``C``'s data,
+        or with penalty ``A``, ``beta C^T C`` and ``C^T C``'s data. Dense up to ``DENSE_MAX`` unknowns."""
+        pattern, n = self._pattern, self.n
+        A = (np.repeat(np.arange(n), np.diff(pattern.indptr)), pattern.indices)
+        if self.params["bc"] == "penalty":
+            CtC = (self.C.T @ self.C).tocoo()
+            return SumPattern((n, n), [A, (CtC.row, CtC.col)], dense=n <= DENSE_MAX), CtC.data
+        C = self.C.tocoo()
+        size = n + C.shape[0]
+        parts = [A, (C.row + n, C.col), (C.col, C.row + n)]
+        return SumPattern((size, size), parts, dense=size <= DENSE_MAX), C.data
+
+    def _patterned_system(self, A: FloatArray) -> tuple[sp.csc_matrix | FloatArray, float]:
+        """:meth:`_system` of the matrix with the cell pattern's data ``A``, its parts written into
+        the system's pattern (:meth:`_system_layout`)."""
+        layout, fixed = self._layout
+        if self.params["bc"] == "penalty":
+            beta = self.params["penalty"] * self._kmax
+            return layout.assemble([A, beta * fixed]), beta
+        scale = float(np.abs(A).max())
+        return layout.assemble([A, scale * fixed, scale * fixed]), scale
+
+    def _solve_patterned(self, A: FloatArray, b: FloatArray, g: FloatArray) -> FloatArray:
+        """:meth:`_solve_system` for the matrix with the cell pattern's data ``A``."""
+        S, factor = self._patterned_system(A)
+        return _factorize(S).solve(self._rhs(b, g, factor))[: self.n]
 
     # -- time marching -----------------------------------------------------------------
     def solve(self) -> Solution:
@@ -892,21 +1024,22 @@ class EFGSolver(Solver):
         pattern = self._pattern
         M_dt = None if pattern is None else self._M_data / dt
         for it in range(1, self.params["max_iterations"] + 1):
-            K = self._conductivity(a)
             if pattern is None:  # k fixed, the boundary flux nonlinear
-                J, rhs = self.M / dt + theta * K, explicit
+                J, rhs = self.M / dt + theta * self._conductivity(a), explicit
             elif self.params["nonlinear_solver"] == "picard":
-                J, rhs = pattern.matrix(M_dt + theta * K.data), explicit
+                J, rhs = M_dt + theta * self._conductivity_data(a), explicit
             else:
-                N = self._newton_term(a)
-                J = pattern.matrix(M_dt + theta * (K.data + N.data))
+                tangent, N_a = self._tangent(a)
+                J = M_dt + theta * tangent
                 # J delta = -R(a) and C (a + delta) = g, solved for a + delta: J a - R = theta N a + explicit
-                rhs = theta * (N @ a) + explicit
-            if self._nonlinear_flux:  # J -= theta dB, J a - R gains theta (B - dB a)
+                rhs = theta * N_a + explicit
+            if self._nonlinear_flux:  # J -= theta dB, J a - R gains theta (B - dB a): off the cell pattern
                 B, dB = self._boundary_flux(a, t_new)
-                J = J - theta * dB
+                J = (J if pattern is None else pattern.matrix(J)) - theta * dB
                 rhs = rhs + theta * (B - dB @ a)
-            a_new = self._solve_system(J, rhs, g)
+                a_new = self._solve_system(J, rhs, g)
+            else:  # J's data on the cell pattern, the system on its cached pattern
+                a_new = self._solve_patterned(J, rhs, g)
             change = np.max(np.abs(a_new - a))
             a = a_new
             if change <= tol * max(1.0, np.max(np.abs(a))):
