@@ -385,8 +385,13 @@ def _draw_in(context: _Context, fn: Callable[..., Any], args: tuple, kwargs: dic
 
 
 def _warm() -> None:
-    """A new worker's first step: the imports every figure needs, while the report computes its tables."""
+    """A new worker's first step: the imports the figures need (pyvista's for the field maps, where it
+    is installed), while the report computes its tables."""
     pyplot()
+    try:
+        import pyvista  # noqa: F401  (0.9 s, once a worker)
+    except Exception:  # no pyvista (or no VTK): the field maps fall back to matplotlib
+        pass
 
 
 def _pool(fresh: bool = False) -> Executor:

@@ -340,6 +340,7 @@ def write_report(
     ``report.html`` (the same name with ``.html``; ``html=False``: none) and figures into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    drawings = plots.Drawings()  # the drawing processes start while the tables below are written
     runs = runs.copy()
     runs["label"] = run_labels(runs) if not runs.empty else pd.Series(dtype=object)
     order = list(problem_order or []) + [p for p in runs["problem"].unique() if p not in (problem_order or [])]
@@ -359,7 +360,6 @@ def write_report(
     norms = _norms(problems, conv)
     sections = {}
     costs = []
-    drawings = plots.Drawings()
     pictures: dict[str, list[Block]] = {}  # each problem's figures, drawn while the rest is written
     for problem in problems:
         pr = runs[runs["problem"] == problem]
