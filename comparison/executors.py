@@ -153,6 +153,22 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+def _dispatch(ctx: Any, workers: list[_Worker], pending: deque, run: Run, n: int) -> None:
+    """Start workers up to ``n`` and give each idle one the next pending job."""
+    while pending and len(workers) < n:
+        with _worker_threads(n):
+            workers.append(_Worker(ctx))
+    for w in list(workers):
+        if w.job is None and pending:
+            i, job = pending.popleft()
+            try:
+                w.send(i, job, _pickle(run, job))
+            except OSError:  # it died idle: the job goes back to the queue
+                pending.appendleft((i, job))
+                workers.remove(w)
+                w.stop(0.0)
+
+
 def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: Finish, n: int,
                   scheduler: str | None) -> None:
     import multiprocessing as mp
@@ -164,20 +180,10 @@ def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: F
     clean = False
     try:
         while pending or any(w.job is not None for w in workers):
-            while pending and len(workers) < n:
-                with _worker_threads(n):
-                    workers.append(_Worker(ctx))
-            for w in list(workers):
-                if w.job is None and pending:
-                    i, job = pending.popleft()
-                    try:
-                        w.send(i, job, _pickle(run, job))
-                    except OSError:  # it died idle: the job goes back to the queue
-                        pending.appendleft((i, job))
-                        workers.remove(w)
-                        w.stop(0.0)
+            _dispatch(ctx, workers, pending, run, n)
             busy = [w for w in workers if w.job is not None]
             ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            done: list[tuple[int, RunResult]] = []
             for w in busy:
                 if w.conn not in ready and w.process.sentinel not in ready:
                     continue
@@ -193,6 +199,9 @@ def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: F
                     workers.remove(w)
                     w.stop(0.0)
                 w.job = None
+                done.append((i, result))
+            _dispatch(ctx, workers, pending, run, n)  # the idle workers' next runs first: finish() writes the store
+            for i, result in done:
                 finish(i, result)
         clean = True
     finally:
