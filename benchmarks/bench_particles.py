@@ -15,7 +15,8 @@
    in ("own") over a triad at theirs, which shows how close a kernel is to its own
    traffic: the numba kernel stores each run of equal lattice rows once, so at 1001 x 1001
    it moves 36 MB instead of 526 MB and is bound by its arithmetic (41 multiply-adds per
-   row), not by memory.
+   row), not by memory. **2b** does the same in 3D: the sph and fo-ssph operators of ``cube-3d`` at
+   40^3 and 64^3 particles (issue 15: a 3D step within 1.5x the bound, as in 2D).
 3. The plate, 81 x 81, h = 1.1 dx, dt = 1e-5, to t = 0.5 (50 000 steps): ``fo-ssph``'s
    solve with each backend against a plain scipy loop ``T = T + dt * (L @ T + c)`` on the
    same operator (``+ c``: the plate's Dirichlet values, so that the loop gives the same
@@ -34,6 +35,7 @@ machine is shared: wall times vary from run to run (best of several is printed).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import resource
@@ -41,6 +43,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -122,7 +125,16 @@ def csr_bytes(L) -> int:
     return int(A.data.nbytes + A.indices.nbytes + A.indptr.nbytes + 4 * 8 * A.shape[0])
 
 
-def step_cost(N: int, steps: int, repeats: int = 5) -> dict:
+def cube_operator(name: str, N: int):
+    """``name`` (fo-ssph or sph) set up on ``cube-3d`` at ``N^3`` particles (the compiled back end)."""
+    from comparison import get_problem, get_solver
+
+    solver = get_solver(name)()
+    solver.setup(get_problem("cube-3d"), N)
+    return solver
+
+
+def step_cost(N: int, steps: int, repeats: int = 5, make: Any = None) -> dict:
     """Seconds per explicit Euler step (best of ``repeats`` blocks of ``steps`` steps, a block
     about as long as a triad measurement) for both backends, the bytes of the operator as
     assembled and as each backend stores it, and triad bandwidths at both working sets,
@@ -130,7 +142,7 @@ def step_cost(N: int, steps: int, repeats: int = 5) -> dict:
     from methods.particles.integrators import compiled_euler
     from methods.particles.kernels_scipy import FusedStep
 
-    solver = plate_operator(N)
+    solver = (make or plate_operator)(N)
     L, c = solver.system.L, solver.system.c(0.0)
     dt = 1e-7
     u0 = np.zeros(L.shape[0])
@@ -286,6 +298,24 @@ def step_costs() -> None:
         print(f"      (target: numba step/bound <= 1.5; its last step time per thread count: {th})")
     for name, values in per.items():
         FIGURES[f"step_growth[{name}]"] = history.growth_line(f"step time, {name}", sizes, values)[0]
+    step_costs_3d()
+
+
+def step_costs_3d() -> None:
+    """The same ratio in 3D: fo-ssph's and sph's cube-3d operators at 40^3 and 64^3 particles (about
+    130-150 non-zeros a row; the compiled kernel stores each run of equal lattice rows once)."""
+    print("\n2b. explicit Euler step vs the memory-traffic bound in 3D (cube-3d; the same bound and timing as 2)")
+    for name in ("sph", "fo-ssph"):
+        for N, steps in ((40, 10), (64, 2)):
+            r = step_cost(N, steps, repeats=3, make=functools.partial(cube_operator, name))
+            q = r["numba"]
+            ratio = q["step_s"] / r["bound_dram_s"]
+            FIGURES[f"step3d_over_bound[{name},{N}]"] = ratio
+            FIGURES[f"step3d_s[{name},{N}]"] = q["step_s"]
+            print(f"   {name:7s} {N}^3: n={r['n']} nnz={r['nnz']} ({r['nnz'] / r['n']:.0f} a row); L as CSR + vectors "
+                  f"{r['csr_bytes'] / 1e6:.1f} MB; triad {r['bw_dram_GBs']:.1f} GB/s: bound {r['bound_dram_s'] * 1e3:.2f} ms; "
+                  f"numba ({q['format']}) {q['step_s'] * 1e3:.2f} ms -> step/bound {ratio:.2f} (target <= 1.5); "
+                  f"scipy fused {r['scipy']['step_s'] * 1e3:.2f} ms")
 
 
 def plate() -> None:
