@@ -170,6 +170,52 @@ def test_corrected_gradient_guard_counts_singular_particles() -> None:
     assert np.all(np.isfinite(G[0].data)) and np.all(np.isfinite(G[1].data))
 
 
+_COMPILED_CASES = {  # (dim, N, distribution, gamma, h_factor, self pairs, expected fallbacks)
+    "1d-lattice": (1, 21, "regular", 0.0, 1.1, False, 0),
+    "2d-lattice": (2, 21, "regular", 0.0, 1.1, False, 0),
+    "2d-jittered-fallback": (2, 21, "irregular", 0.5, 0.6, False, 3),  # a short support: singular moments
+    "2d-jittered-self-pairs": (2, 15, "irregular", 0.5, 1.1, True, 0),
+    "3d-lattice": (3, 9, "regular", 0.0, 1.1, False, 0),
+    "3d-jittered": (3, 9, "irregular", 0.5, 1.1, False, 0),
+}
+
+
+@pytest.mark.parametrize("weights", ["kgc", "ssph"])
+@pytest.mark.parametrize("case", list(_COMPILED_CASES))
+def test_corrected_gradient_compiled_matches_numpy(case: str, weights: str) -> None:
+    """The numba path of corrected_gradient against the numpy one (the reference)."""
+    if ops._compiled_gradient() is None:
+        pytest.skip("numba is not installed")
+    dim, N, dist, gamma, h_factor, self_pairs, expected = _COMPILED_CASES[case]
+    ps = particle_set(BOXES[dim], N, dist, gamma=gamma, seed=2)
+    k = get_kernel("cubic", dim)
+    pairs = find_pairs(ps.x, ps.spacing, h_factor, k.support, include_self=self_pairs)
+    G, fallbacks = ops.corrected_gradient(pairs, k, ps.volume, weights)
+    R, ref_fallbacks = ops._corrected_gradient_numpy(pairs, k, ps.volume, weights, 1e-8)
+    assert fallbacks == ref_fallbacks == expected
+    for Gb, Rb in zip(G, R, strict=True):
+        assert np.array_equal(Gb.indptr, Rb.indptr) and np.array_equal(Gb.indices, Rb.indices)
+        row_max = np.repeat(np.maximum.reduceat(np.abs(Rb.data), Rb.indptr[:-1]), np.diff(Rb.indptr))
+        # the same sums in the same order; only the inverse differs (cofactors against LAPACK's LU):
+        # round-off times the moment matrix's condition number, below 1e-13 on these sets
+        assert np.all(np.abs(Gb.data - Rb.data) <= 1e-12 * row_max)
+
+
+def test_corrected_gradient_compiled_guard_on_collinear_particles() -> None:
+    """Every particle falls back; with 'ssph' weights the rows are the SPH ones, as in numpy."""
+    x = np.stack([np.linspace(0, 1, 11), np.zeros(11)])
+    k = get_kernel("cubic", 2)
+    for self_pairs in (False, True):
+        pairs = find_pairs(x, np.full(11, 0.1), 1.0, k.support, include_self=self_pairs)
+        for weights in ("kgc", "ssph"):
+            G, fallbacks = ops.corrected_gradient(pairs, k, np.full(11, 0.01), weights)
+            R, ref_fallbacks = ops._corrected_gradient_numpy(pairs, k, np.full(11, 0.01), weights, 1e-8)
+            assert fallbacks == ref_fallbacks == 11
+            for Gb, Rb in zip(G, R, strict=True):
+                assert np.array_equal(Gb.indices, Rb.indices)
+                assert np.allclose(Gb.data, Rb.data, rtol=1e-14, atol=0.0)  # the same products and sums
+
+
 def test_split_laplacian_1d_regular_is_the_wide_difference() -> None:
     """Spec 2.1 [V]: with h = dx only j = i +- 1 are neighbours and FO-SSPH is
     (T_{i+2} - 2 T_i + T_{i-2}) / (4 dx^2) in the interior."""

@@ -78,18 +78,34 @@ def corrected_gradient(
     Guard: where :math:`|\\det\\bar A_i| < \\mathrm{det\\_tol}\\,(\\mathrm{tr}\\bar A_i/d)^d`
     the particle falls back to the uncorrected SPH gradient.
 
+    With numba (``dim <= 3``) the moment matrices, their inverses and the matrices' CSR data are
+    computed per particle on all cores (:func:`_compiled_gradient`), without the stacked
+    ``(n, d, d)`` arrays and per-component bincounts of the numpy path, which is the fallback and
+    the reference (same structure, same fallbacks, entries within round-off).
+
     Returns
     -------
     (G, fallbacks)
         One sparse matrix per component, and the number of fallback particles.
     """
+    if weights not in ("kgc", "ssph"):
+        raise ValueError(f"gradient weights {weights!r} are not one of 'kgc', 'ssph'")
+    kernels = _compiled_gradient()
+    if kernels is not None and 1 <= pairs.xij.shape[0] <= 3:
+        return _corrected_gradient_compiled(pairs, kernel, volume, weights, det_tol, kernels)
+    return _corrected_gradient_numpy(pairs, kernel, volume, weights, det_tol)
+
+
+def _corrected_gradient_numpy(
+    pairs: Pairs, kernel: Kernel, volume: FloatArray, weights: str, det_tol: float
+) -> tuple[list[sparse.csr_matrix], int]:
+    """:func:`corrected_gradient` on stacked numpy arrays: the fallback without numba, and the
+    reference of the compiled path (:func:`_compiled_gradient`)."""
     dim, n = pairs.xij.shape[0], pairs.n
     if weights == "kgc":
         w = kernel_gradient_weights(pairs, kernel, volume)
-    elif weights == "ssph":
-        w = -pairs.xij * (_at_j(volume, pairs) * pairs.radial(lambda r, h: kernel.value(r, h, dim)))
     else:
-        raise ValueError(f"gradient weights {weights!r} are not one of 'kgc', 'ssph'")
+        w = -pairs.xij * (_at_j(volume, pairs) * pairs.radial(lambda r, h: kernel.value(r, h, dim)))
     A = np.empty((n, dim, dim))
     for a in range(dim):
         for b in range(a, dim):
@@ -694,3 +710,153 @@ def _split_laplacian_compiled(G: list[sparse.csr_matrix], keep: FloatArray, kern
         out_idx, out_val = np.empty(total, dtype=itype), np.empty(total)
         compact(start, nz, out_ptr, buf_idx, buf_val, out_idx, out_val)
     return sparse.csr_matrix((out_val, out_idx, out_ptr), shape=(n, n))
+
+
+# The corrected gradient (FO-SSPH) straight into the CSR arrays of its matrices: per particle (row
+# blocks on all cores) the moment matrix from the row's pairs, its guard and inverse, then the row's
+# entries and diagonal. A row's pairs are found through the pattern's slots (``perm[slot]``: the pair
+# of a slot); a CSR row lists its pairs in pair order, so the sums have bincount's order and the
+# moment matrices are the numpy path's to the bit (the 3x3 inverse by cofactors, LAPACK's LU there:
+# round-off).
+@functools.cache
+def _compiled_gradient():
+    """The numba kernels of :func:`corrected_gradient`, or None without numba (then numpy is used)."""
+    try:
+        import numba
+        from numba import prange
+    except ImportError:  # pragma: no cover - numba is a dependency, numpy is the fallback
+        return None
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def slot_pairs(pair_slot, perm):  # pragma: no cover - compiled
+        """``perm[pair_slot[k]] = k`` (the diagonal slots hold the self pairs, if any)."""
+        for k in prange(pair_slot.size):
+            perm[pair_slot[k]] = k
+        return perm
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def gradient_rows(indptr, diag_slot, perm, xij, c, sign, det_tol, nblocks, data, bad):  # pragma: no cover
+        """Rows of the corrected gradient: ``w_ij = sign * x_ij * c_ij`` the pair weights, ``data[b]``
+        the CSR data of component ``b`` (a tuple of arrays: each matrix owns its own), ``bad[i]`` where
+        the guard gives the uncorrected row."""
+        dim, n = xij.shape[0], indptr.size - 1
+        size = (n + nblocks - 1) // nblocks
+        for blk in prange(nblocks):
+            S = np.empty((dim, dim))
+            Ai = np.empty((dim, dim))
+            w = np.empty(dim)
+            rs = np.empty(dim)
+            for i in range(blk * size, min(n, (blk + 1) * size)):
+                d = diag_slot[i]
+                S[:, :] = 0.0
+                for e in range(indptr[i], indptr[i + 1]):
+                    if e == d:
+                        continue
+                    k = perm[e]
+                    for a in range(dim):
+                        w[a] = sign * (xij[a, k] * c[k])
+                    for a in range(dim):
+                        for b in range(dim):
+                            S[a, b] += w[a] * xij[b, k]
+                # A = -S, symmetrised
+                for a in range(dim):
+                    Ai[a, a] = -S[a, a]
+                    for b in range(a + 1, dim):
+                        Ai[a, b] = 0.5 * (-S[a, b] + -S[b, a])
+                        Ai[b, a] = Ai[a, b]
+                tr = Ai[0, 0]
+                for a in range(1, dim):
+                    tr += Ai[a, a]
+                scale = abs(tr / dim) ** dim
+                if dim == 1:
+                    det = Ai[0, 0]
+                elif dim == 2:
+                    det = Ai[0, 0] * Ai[1, 1] - Ai[0, 1] * Ai[1, 0]
+                else:
+                    c00 = Ai[1, 1] * Ai[2, 2] - Ai[1, 2] * Ai[1, 2]
+                    c01 = Ai[0, 2] * Ai[1, 2] - Ai[0, 1] * Ai[2, 2]
+                    c02 = Ai[0, 1] * Ai[1, 2] - Ai[0, 2] * Ai[1, 1]
+                    det = Ai[0, 0] * c00 + Ai[0, 1] * c01 + Ai[0, 2] * c02
+                is_bad = not (abs(det) > det_tol * scale) or not np.isfinite(det)
+                bad[i] = is_bad
+                if is_bad:
+                    for a in range(dim):
+                        for b in range(dim):
+                            S[a, b] = 1.0 if a == b else 0.0
+                elif dim == 1:
+                    S[0, 0] = 1.0 / det
+                elif dim == 2:
+                    S[0, 0] = Ai[1, 1] / det
+                    S[1, 1] = Ai[0, 0] / det
+                    S[0, 1] = -Ai[0, 1] / det
+                    S[1, 0] = S[0, 1]
+                else:
+                    S[0, 0] = c00 / det
+                    S[0, 1] = c01 / det
+                    S[0, 2] = c02 / det
+                    S[1, 1] = (Ai[0, 0] * Ai[2, 2] - Ai[0, 2] * Ai[0, 2]) / det
+                    S[1, 2] = (Ai[0, 1] * Ai[0, 2] - Ai[0, 0] * Ai[1, 2]) / det
+                    S[2, 2] = (Ai[0, 0] * Ai[1, 1] - Ai[0, 1] * Ai[0, 1]) / det
+                    S[1, 0], S[2, 0], S[2, 1] = S[0, 1], S[0, 2], S[1, 2]
+                # the row: (A^-1 w)_b per pair, the diagonal minus their sum
+                rs[:] = 0.0
+                for e in range(indptr[i], indptr[i + 1]):
+                    if e == d:
+                        continue
+                    k = perm[e]
+                    for a in range(dim):
+                        w[a] = sign * (xij[a, k] * c[k])
+                    for b in range(dim):
+                        t = S[b, 0] * w[0]
+                        for a in range(1, dim):
+                            t += S[b, a] * w[a]
+                        data[b][e] = t
+                        rs[b] += t
+                for b in range(dim):
+                    data[b][d] = -rs[b]
+        return bad
+
+    return slot_pairs, gradient_rows, lambda: numba.config.NUMBA_NUM_THREADS, numba.parallel_chunksize
+
+
+def _corrected_gradient_compiled(
+    pairs: Pairs, kernel: Kernel, volume: FloatArray, weights: str, det_tol: float, kernels
+) -> tuple[list[sparse.csr_matrix], int]:
+    """:func:`corrected_gradient` by the kernels of :func:`_compiled_gradient`: the pair weights
+    ``sign * x_ij * c_ij`` with one scalar per pair, the matrices on the pairs' CSR pattern."""
+    slot_pairs, gradient_rows, threads, parallel_chunksize = kernels
+    dim, n = pairs.xij.shape[0], pairs.n
+    indptr, indices, pair_slot, diag_slot = pairs.pattern
+    if weights == "kgc":  # w = x_ij (V_j W'/r)
+        c = pairs.radial(lambda r, h: kernel.dr_over_r(r, h, dim))
+        c *= _at_j(volume, pairs)
+        sign = 1.0
+    else:  # w = -x_ij (V_j W)
+        c = _at_j(volume, pairs) * pairs.radial(lambda r, h: kernel.value(r, h, dim))
+        sign = -1.0
+    perm = slot_pairs(pair_slot, np.empty(indices.size, dtype=np.int32 if pairs.i.size < 2**31 - 1 else np.int64))
+    data = tuple(np.empty(indices.size) for _ in range(dim))  # one array each (scipy copies a row of a 2D one)
+    bad = np.empty(n, dtype=np.bool_)
+    nblocks = max(1, min(n, 64 * threads()))
+    with parallel_chunksize(1):
+        gradient_rows(indptr, diag_slot, perm, pairs.xij, c, sign, float(det_tol), nblocks, data, bad)
+    del c
+    rows = np.flatnonzero(bad)
+    if rows.size and weights != "kgc":  # these rows take the uncorrected SPH weights V_j grad W
+        lengths = indptr[rows + 1] - indptr[rows]
+        first = np.repeat(indptr[rows] - np.cumsum(lengths) + lengths, lengths)
+        slots = first + np.arange(int(lengths.sum()))
+        row_of = np.repeat(np.arange(rows.size), lengths)
+        off = slots != diag_slot[rows][row_of]
+        slots, row_of = slots[off], row_of[off]
+        k = perm[slots]
+        h = pairs.h[k] if pairs.uniform_h is None else pairs.uniform_h
+        f = kernel.dr_over_r(pairs.r[k], h, dim)
+        f *= volume[pairs.j[k]]
+        for b in range(dim):
+            v = pairs.xij[b, k] * f
+            data[b][slots] = v
+            data[b][diag_slot[rows]] = -np.bincount(row_of, weights=v, minlength=rows.size)
+    del perm
+    G = [sparse.csr_matrix((data[b], indices.copy(), indptr.copy()), shape=(n, n)) for b in range(dim)]
+    return G, int(rows.size)
