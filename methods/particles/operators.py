@@ -573,7 +573,8 @@ def adjoint_split_laplacian(
 # numeric one), with scipy's structure: left factor with its explicit zeros, right factor
 # without them, sums that are exactly zero dropped. The products of one right entry are summed
 # over b before they are accumulated, so entries agree with scipy's to round-off (and a sum
-# that is round-off in one order may be an exact zero, dropped, in the other).
+# that is round-off in one order may be an exact zero, dropped, in the other). The
+# gradients' data arrays come as a tuple (``data[b]``), not stacked: no copy of them.
 @functools.cache
 def _compiled():
     """The numba kernels of the assembly, or None without numba (then scipy is used)."""
@@ -586,12 +587,12 @@ def _compiled():
     @numba.njit(parallel=True, cache=True, nogil=True)
     def right_live(indptr, data, keep, live):  # pragma: no cover - compiled
         """Whether entry ``e`` (row ``k``) is a non-zero of some right factor P_b G_b."""
-        dim = data.shape[0]
+        dim = len(data)
         for k in prange(indptr.size - 1):
             for e in range(indptr[k], indptr[k + 1]):
                 z = False
                 for b in range(dim):
-                    z = z or (data[b, e] != 0.0 and keep[b, k] != 0.0)
+                    z = z or (data[b][e] != 0.0 and keep[b, k] != 0.0)
                 live[e] = z
         return live
 
@@ -618,7 +619,7 @@ def _compiled():
     @numba.njit(parallel=True, cache=True, nogil=True)
     def gpg_fill(indptr, indices, data, keep, live, start, n, nblocks, marks, accs, out_idx, out_val, nz):  # pragma: no cover
         """Row ``i`` of sum_b G_b P_b G_b into ``out_*[start[i]:]``; ``nz[i]``: its non-zeros."""
-        dim = data.shape[0]
+        dim = len(data)
         size = (n + nblocks - 1) // nblocks
         for blk in prange(nblocks):
             tid = numba.get_thread_id()
@@ -630,7 +631,7 @@ def _compiled():
                 for e1 in range(indptr[i], indptr[i + 1]):
                     k = indices[e1]
                     for b in range(dim):
-                        g[b] = data[b, e1] * keep[b, k]
+                        g[b] = data[b][e1] * keep[b, k]
                     for e2 in range(indptr[k], indptr[k + 1]):
                         if live[e2]:
                             j = indices[e2]
@@ -639,9 +640,9 @@ def _compiled():
                                 acc[j] = 0.0
                                 out_idx[c] = j
                                 c += 1
-                            t = g[0] * data[0, e2]
+                            t = g[0] * data[0][e2]
                             for b in range(1, dim):
-                                t += g[b] * data[b, e2]
+                                t += g[b] * data[b][e2]
                             acc[j] += t
                 m = s0
                 for e in range(s0, c):  # drop exact zeros, as scipy does
@@ -683,7 +684,7 @@ def _split_laplacian_compiled(G: list[sparse.csr_matrix], keep: FloatArray, kern
     A = G[0]
     n = A.shape[0]
     indptr, indices = A.indptr, A.indices
-    data = np.stack([Gb.data for Gb in G])
+    data = tuple(np.ascontiguousarray(Gb.data, dtype=np.float64) for Gb in G)  # not stacked: no copy
     nblocks = max(1, min(n, 64 * threads()))  # many small blocks, handed out one at a time (load balance)
     marks = np.full((threads(), n), -1, dtype=np.int32)  # per thread: row that last saw column j
     with parallel_chunksize(1):
