@@ -170,13 +170,14 @@ def test_corrected_gradient_guard_counts_singular_particles() -> None:
     assert np.all(np.isfinite(G[0].data)) and np.all(np.isfinite(G[1].data))
 
 
-_COMPILED_CASES = {  # (dim, N, distribution, gamma, h_factor, self pairs, expected fallbacks)
-    "1d-lattice": (1, 21, "regular", 0.0, 1.1, False, 0),
-    "2d-lattice": (2, 21, "regular", 0.0, 1.1, False, 0),
-    "2d-jittered-fallback": (2, 21, "irregular", 0.5, 0.6, False, 3),  # a short support: singular moments
-    "2d-jittered-self-pairs": (2, 15, "irregular", 0.5, 1.1, True, 0),
-    "3d-lattice": (3, 9, "regular", 0.0, 1.1, False, 0),
-    "3d-jittered": (3, 9, "irregular", 0.5, 1.1, False, 0),
+_COMPILED_CASES = {  # (dim, N, distribution, gamma, h_factor, self pairs, unequal volumes, expected fallbacks)
+    "1d-lattice": (1, 21, "regular", 0.0, 1.1, False, False, 0),
+    "2d-lattice": (2, 21, "regular", 0.0, 1.1, False, False, 0),
+    "2d-jittered-fallback": (2, 21, "irregular", 0.5, 0.6, False, False, 3),  # a short support: singular moments
+    "2d-jittered-fallback-volumes": (2, 21, "irregular", 0.5, 0.6, False, True, 3),
+    "2d-jittered-self-pairs": (2, 15, "irregular", 0.5, 1.1, True, False, 0),
+    "3d-lattice": (3, 9, "regular", 0.0, 1.1, False, False, 0),
+    "3d-jittered": (3, 9, "irregular", 0.5, 1.1, False, True, 0),
 }
 
 
@@ -186,12 +187,13 @@ def test_corrected_gradient_compiled_matches_numpy(case: str, weights: str) -> N
     """The numba path of corrected_gradient against the numpy one (the reference)."""
     if ops._compiled_gradient() is None:
         pytest.skip("numba is not installed")
-    dim, N, dist, gamma, h_factor, self_pairs, expected = _COMPILED_CASES[case]
+    dim, N, dist, gamma, h_factor, self_pairs, unequal, expected = _COMPILED_CASES[case]
     ps = particle_set(BOXES[dim], N, dist, gamma=gamma, seed=2)
+    volume = ps.volume * (1.0 + 0.3 * np.random.default_rng(1).random(ps.n)) if unequal else ps.volume
     k = get_kernel("cubic", dim)
     pairs = find_pairs(ps.x, ps.spacing, h_factor, k.support, include_self=self_pairs)
-    G, fallbacks = ops.corrected_gradient(pairs, k, ps.volume, weights)
-    R, ref_fallbacks = ops._corrected_gradient_numpy(pairs, k, ps.volume, weights, 1e-8)
+    G, fallbacks = ops.corrected_gradient(pairs, k, volume, weights)
+    R, ref_fallbacks = ops._corrected_gradient_numpy(pairs, k, volume, weights, 1e-8)
     assert fallbacks == ref_fallbacks == expected
     for Gb, Rb in zip(G, R, strict=True):
         assert np.array_equal(Gb.indptr, Rb.indptr) and np.array_equal(Gb.indices, Rb.indices)
