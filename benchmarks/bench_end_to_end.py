@@ -260,7 +260,9 @@ def assembly_3d() -> None:
         t6_safe = max(t6, t[-1] * 1e6 / n[-1])
         if MILLION or (t6_safe <= 30.0 and m6 / 1024 <= 0.25 * history.machine()["memory_gib"]):
             r = history.isolated(__file__, "--assemble", name, "100", timeout=300)
-            print(f"   {name} at 100^3 = {r['n']} particles: set-up {r['setup_s']:.1f} s, peak {r['peak_mib'] / 1024:.2f} GiB")
+            print(f"   {name} at 100^3 = {r['n']} particles: set-up {r['setup_s']:.1f} s (target <= 20: "
+                  f"{history.verdict(r['setup_s'], at_most=20)}), peak {r['peak_mib'] / 1024:.2f} GiB (target <= 6: "
+                  f"{history.verdict(r['peak_mib'] / 1024, at_most=6)}) (measured: the target's figure)")
             FIGURES[f"assembly3d_1e6_s[{name}]"] = r["setup_s"]
             FIGURES[f"assembly3d_1e6_gib[{name}]"] = r["peak_mib"] / 1024
         else:

@@ -347,7 +347,8 @@ def kernel_variants(N: int, steps: int, repeats: int = 5) -> dict:
     from methods.particles import kernels_numba as kn
 
     solver = plate_operator(N)
-    L, c = solver.system.L, solver.system.c(0.0)
+    L = solver.system.L
+    c = solver.system.c(0.0)[None, :]  # the kernels take one row of c per step (one row: constant)
     dt = 1e-7
     csr = kn.CompiledEuler(L, dia_fill=0.0)  # every operator as CSR
     seg = kn.CompiledEuler(L)  # the lattice's row segments ("stencil")
