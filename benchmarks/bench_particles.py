@@ -68,7 +68,10 @@ def assemble(N: int) -> dict:
     from methods.particles.particleset import particle_set
 
     out: dict = {"N": N}
-    particle_set(Box(), 5)  # the first calls outside the measurement
+    warm = particle_set(Box(), 5)  # the first calls (imports, the compiled kernels' cache) outside the measurement
+    warm_kernel = get_kernel("cubic", 2)
+    ops.split_laplacian(ops.corrected_gradient(find_pairs(warm.x, warm.spacing, 1.1, warm_kernel.support), warm_kernel,
+                                               warm.volume)[0])
     history.reset_peak()
     base = history.rss_mib()
     t0, c0 = time.perf_counter(), time.process_time()
