@@ -19,6 +19,7 @@ The whole-run timing is the best of ``--repeat`` runs (the machine is shared). P
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -47,11 +48,15 @@ def main() -> None:
     parser.add_argument("--chunks", type=int, default=20)
     parser.add_argument("--lu-package", default="auto")
     parser.add_argument("--growth", default="41,81,161", help="resolutions of the growth section")
+    parser.add_argument("--growth-point", type=int, default=None, help=argparse.SUPPRESS)  # one size, in a fresh process
     args = parser.parse_args()
 
     plate = get_problem("plate")
     problem = plate.with_(output_times=tuple(t for t in plate.output_times if t < args.t_end) + (args.t_end,))
     params = dict(dt=args.dt, theta=1.0, degree=1, cell="quadrilateral", lu_package=args.lu_package)
+    if args.growth_point is not None:
+        print(json.dumps(growth_point(problem, params, args.dt, args.growth_point)))
+        return
 
     # JIT once (FFCx compiles the forms, cached on disk afterwards)
     warm = FemDolfinx()
@@ -112,42 +117,54 @@ def main() -> None:
           "(target <= 2)")
     figures = {f"plate{args.resolution}_run_s": best_run, f"plate{args.resolution}_step_ms": best_solve / steps * 1e3,
                "step_over_bare_solve": float(np.median(ratios))}
-    figures.update(growth(problem, params, args.dt, tuple(int(r) for r in args.growth.split(","))))
+    figures.update(growth(args, tuple(int(r) for r in args.growth.split(","))))
     history.keep("fem_dolfinx", figures)
 
 
-def growth(problem, params: dict, dt: float, resolutions: tuple[int, ...], steps: int = 40) -> dict[str, float]:
-    """Set-up (after JIT), the peak resident memory of set-up and steps over the memory before,
-    and the per-step time (``linear_step``, best of 3 chunks of ``steps``) against the degrees
-    of freedom."""
-    print(f"\ngrowth against the unknowns (plate, P1 quadrilaterals, backward Euler, LU by {params['lu_package']})")
-    dofs, setup, memory, step = [], [], [], []
-    for N in resolutions:
-        solver = FemDolfinx()
-        history.reset_peak()
-        rss0 = history.rss_mib()
-        t0 = time.perf_counter()
-        solver.setup(problem, N, **params)
-        setup.append(time.perf_counter() - t0 - solver.jit_seconds)
-        work = create_vector(solver.V)
-        t, best = 0.0, float("inf")
-        for _ in range(3):
-            t1 = time.perf_counter()
-            for _ in range(steps):
-                t += dt
-                solver.linear_step(dt, 1.0, t, work)
-            best = min(best, (time.perf_counter() - t1) / steps)
-        memory.append(max(history.peak_rss_mib() - rss0, 1e-3))
-        step.append(best)
-        dofs.append(int(solver.V.dofmap.index_map.size_global))
-        print(f"  {N:4d}x{N:<4d} dofs {dofs[-1]:7d}: set-up {setup[-1]:.3f} s, peak memory +{memory[-1]:.1f} MiB, "
-              f"step {best * 1e3:.3f} ms")
-        del solver, work
+def growth_point(problem, params: dict, dt: float, N: int, steps: int = 40) -> dict[str, float]:
+    """One size of :func:`growth`, in this (fresh) process: set-up after the imports and the forms'
+    JIT (a 5 x 5 run first), the peak resident memory of set-up and steps over the memory before,
+    and the per-step time (``linear_step``, best of 3 chunks of ``steps``)."""
+    warm = FemDolfinx()
+    warm.setup(problem, 5, **params)
+    warm.linear_step(dt, 1.0, dt, create_vector(warm.V))
+    del warm
+    solver = FemDolfinx()
+    history.reset_peak()
+    rss0 = history.rss_mib()
+    t0 = time.perf_counter()
+    solver.setup(problem, N, **params)
+    setup = time.perf_counter() - t0 - solver.jit_seconds
+    work = create_vector(solver.V)
+    t, best = 0.0, float("inf")
+    for _ in range(3):
+        t1 = time.perf_counter()
+        for _ in range(steps):
+            t += dt
+            solver.linear_step(dt, 1.0, t, work)
+        best = min(best, (time.perf_counter() - t1) / steps)
+    return {"N": N, "dofs": int(solver.V.dofmap.index_map.size_global), "setup_s": setup,
+            "peak_mib": max(history.peak_rss_mib() - rss0, 1e-3), "step_s": best}
+
+
+def growth(args: argparse.Namespace, resolutions: tuple[int, ...]) -> dict[str, float]:
+    """Set-up, peak memory and step time against the degrees of freedom, each size in a fresh
+    process (:func:`growth_point`: a size's peak memory is its own, not the heap a smaller one left)."""
+    print(f"\ngrowth against the unknowns (plate, P1 quadrilaterals, backward Euler, LU by {args.lu_package}; "
+          "each size in a fresh process)")
+    rows = [history.isolated(__file__, "--growth-point", str(N), "--dt", str(args.dt), "--t-end", str(args.t_end),
+                             "--lu-package", args.lu_package) for N in resolutions]
+    for r in rows:
+        print(f"  {r['N']:4d}x{r['N']:<4d} dofs {r['dofs']:7d}: set-up {r['setup_s']:.3f} s, peak memory "
+              f"+{r['peak_mib']:.1f} MiB, step {r['step_s'] * 1e3:.3f} ms")
+    dofs = [r["dofs"] for r in rows]
     why = "a 2D direct solve: fill and solve ~ n log n"
     return {
-        "setup_growth": history.growth_line("fem-dolfinx set-up time", dofs, setup)[0],
-        "setup_memory_growth": history.growth_line("fem-dolfinx set-up + steps peak memory", dofs, memory)[0],
-        "step_growth": history.growth_line("fem-dolfinx step time", dofs, step, target=1.1, tolerance=0.2, why=why)[0],
+        "setup_growth": history.growth_line("fem-dolfinx set-up time", dofs, [r["setup_s"] for r in rows])[0],
+        "setup_memory_growth": history.growth_line("fem-dolfinx set-up + steps peak memory", dofs,
+                                                   [r["peak_mib"] for r in rows])[0],
+        "step_growth": history.growth_line("fem-dolfinx step time", dofs, [r["step_s"] for r in rows], target=1.1,
+                                           tolerance=0.2, why=why)[0],
     }
 
 
