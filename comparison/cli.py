@@ -7,6 +7,7 @@ line naming it and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -322,6 +323,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 def _write(out: Path, study: Study, title: str, published: Path | None = None, order: Sequence[str] | None = None,
            intro: str = "", spec: StudySpec | None = None) -> Path:
     """The generic report (``report.md``, or ``all-runs.md`` under a study's own report), then the study's."""
+    from . import plots
     from .report import load_published, write_report
     from .studyfile import study_report
 
@@ -330,12 +332,20 @@ def _write(out: Path, study: Study, title: str, published: Path | None = None, o
             "study_name": spec.name if spec is not None else None}
     (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
     own = spec is not None and spec.report is not None
+    drawings = plots.Drawings()  # the generic report's figures are drawn while the study's own report is made
     report = write_report(out, study.runs, study.values, title=title, published=load_published(published),
                           store=study.store, problem_order=order, intro=intro,
-                          filename="all-runs.md" if own else "report.md")
+                          filename="all-runs.md" if own else "report.md", drawings=drawings)
     if spec is None or not own:
+        drawings.wait()
         return report
-    mine = study_report(spec, out, study)
+    try:
+        mine = study_report(spec, out, study)
+    except BaseException:
+        with contextlib.suppress(Exception):  # its figures still drawn and its page written; the error is this one
+            drawings.wait()
+        raise
+    drawings.wait()
     if mine is not None and mine.suffix == ".md":
         page = mine.with_suffix(".html")
         if not page.exists() or page.stat().st_mtime < mine.stat().st_mtime:

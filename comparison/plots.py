@@ -430,6 +430,7 @@ class Drawings:
 
     def __init__(self, here: bool = False) -> None:
         self._futures: list[Future] = []
+        self._after: list[Callable[[], Any]] = []
         self._parallel = not here and workers() > 1
         if self._parallel:
             _pool()  # the workers start while the figures' data are gathered
@@ -450,7 +451,14 @@ class Drawings:
         self._futures.append(future)
         return future
 
+    def after(self, fn: Callable[[], Any]) -> None:
+        """Call ``fn()`` in :meth:`wait`, once every figure is drawn (a page that holds the PNGs)."""
+        self._after.append(fn)
+
     def wait(self) -> None:
-        """Return once every figure submitted is drawn; raise the first error in the order submitted."""
+        """Return once every figure submitted is drawn and every :meth:`after` callback has run;
+        raise the first error in the order submitted."""
         for future in self._futures:
             future.result()
+        while self._after:
+            self._after.pop(0)()

@@ -335,12 +335,18 @@ def write_report(
     figures: bool = True,
     filename: str = "report.md",
     html: bool = True,
+    drawings: plots.Drawings | None = None,
 ) -> Path:
     """Write ``runs.csv``, ``values.csv``, ``convergence.csv``, ``cost.csv``, ``report.md``, its page
-    ``report.html`` (the same name with ``.html``; ``html=False``: none) and figures into ``out``."""
+    ``report.html`` (the same name with ``.html``; ``html=False``: none) and figures into ``out``.
+
+    With ``drawings`` (a :class:`~comparison.plots.Drawings` of the caller's), the figures are left
+    drawing and the page is written by ``drawings.wait()``, which the caller calls (so that it can
+    go on with other work, e.g. a study's own report, while they are drawn)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    drawings = plots.Drawings()  # the drawing processes start while the tables below are written
+    own = drawings is None
+    pictures_to = drawings if drawings is not None else plots.Drawings()  # the drawing processes start now
     runs = runs.copy()
     runs["label"] = run_labels(runs) if not runs.empty else pd.Series(dtype=object)
     order = list(problem_order or []) + [p for p in runs["problem"].unique() if p not in (problem_order or [])]
@@ -367,7 +373,7 @@ def write_report(
         error = norms.get(problem, ERROR)
         pw = work_precision_table(pr, error)
         scale = solution_scale(pv[pv["status"] == "ok"], _finest_fields(pr, store))
-        pictures[problem] = _figures(out, problem, pr, pv, pw, scale, error, store, drawings) if figures else []
+        pictures[problem] = _figures(out, problem, pr, pv, pw, scale, error, store, pictures_to) if figures else []
         cost = cost_table(pw, scale.value, error=error)
         if not cost.empty:
             costs.append(cost.assign(problem=problem, scale=scale.value, norm=_words(error)))
@@ -384,11 +390,12 @@ def write_report(
         pt = temporal[temporal["problem"] == problem] if temporal is not None and "problem" in temporal else None
         blocks += _problem_section(problem, pr, pv, pc, pt, pw, scale, cost, error, published, pictures[problem])
     blocks += _machine_section(runs)
-    drawings.wait()  # the page holds the PNGs
     path = out / filename
     path.write_text(markdown(blocks))
-    if html:
-        write_html(path.with_suffix(".html"), title, blocks)
+    if html:  # the page holds the PNGs: written once they are drawn
+        pictures_to.after(lambda: write_html(path.with_suffix(".html"), title, blocks))
+    if own:
+        pictures_to.wait()
     return path
 
 
