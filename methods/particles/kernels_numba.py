@@ -37,6 +37,7 @@ wanted (:func:`methods.particles.integrators.compiled_euler` does).
 from __future__ import annotations
 
 import time
+import types
 
 import numba
 import numpy as np
@@ -224,6 +225,22 @@ def segment_euler(seg, groups, offs, coef, up, bp, pad, C, h, steps, tile, acc_s
             up[i] = bp[i]
 
 
+def _one_thread(kernel, **flags):
+    """``kernel``'s loops compiled without ``parallel=True`` (``prange`` runs as ``range``), under a
+    name of its own (its own cache file): on one thread the same arithmetic, in the same order, but
+    without the parallel region's launch at every step, about 0.6 us (on the slab's 120 particles a
+    step takes 0.22 us instead of 0.86 us; on 6000 and more the two are alike)."""
+    py = kernel.py_func
+    fn = types.FunctionType(py.__code__, py.__globals__, py.__name__ + "_one_thread", py.__defaults__, py.__closure__)
+    fn.__qualname__ = py.__qualname__ + "_one_thread"
+    fn.__doc__ = py.__doc__
+    return numba.njit(cache=True, nogil=True, **flags)(fn)
+
+
+csr_euler_one_thread = _one_thread(csr_euler, fastmath=_CONTRACT)
+segment_euler_one_thread = _one_thread(segment_euler, fastmath=_CONTRACT, boundscheck=False)
+
+
 @numba.njit(cache=True, nogil=True)
 def _disc_ends(d, radius):  # pragma: no cover - compiled
     """``(min(d - radius), max(d + radius))`` over the rows."""
@@ -401,11 +418,12 @@ class CompiledEuler:
             c = c.reshape(1, -1)
         elif steps and c.shape[0] != steps:
             raise ValueError(f"{c.shape[0]} rows of c for {steps} steps")
+        one = numba.get_num_threads() == 1  # the thread count the caller set (ThreadChooser, a pool's worker)
         if self.format == "csr":
-            csr_euler(self.indptr, self.indices, self.data, u, c, h, steps, buf)
+            (csr_euler_one_thread if one else csr_euler)(self.indptr, self.indices, self.data, u, c, h, steps, buf)
         else:
-            segment_euler(self.seg, self.groups, self.offsets, self.coef, u, buf, self.pad, c, h, steps,
-                          self.tile, self.acc_size)
+            (segment_euler_one_thread if one else segment_euler)(self.seg, self.groups, self.offsets, self.coef, u, buf,
+                                                                 self.pad, c, h, steps, self.tile, self.acc_size)
 
     def _state(self, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         if self.format == "csr":
