@@ -78,8 +78,14 @@ def varies_in_time(f: Any, x: npt.ArrayLike, t_end: float) -> bool:
     x = np.asarray(x, dtype=float)
     if not callable(f) or x.size == 0:
         return False
-    ref = evaluate_field(f, x, 0.0)
-    return any(not np.array_equal(evaluate_field(f, x, c * t_end), ref) for c in TIME_PROBES)
+    return not same_at_time_probes(lambda t: evaluate_field(f, x, t), t_end)
+
+
+def same_at_time_probes(values_at: Callable[[float], npt.ArrayLike], t_end: float) -> bool:
+    """Whether ``values_at(t)`` (data derived from fields, e.g. a solver's constraint values) is the
+    same array at :data:`TIME_PROBES` of ``t_end`` as at 0: the test of :func:`varies_in_time`."""
+    ref = np.asarray(values_at(0.0))
+    return all(np.array_equal(np.asarray(values_at(c * t_end)), ref) for c in TIME_PROBES)
 
 
 def _check_field(value: Any, what: str) -> None:

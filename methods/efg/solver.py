@@ -39,7 +39,7 @@ import scipy.sparse.linalg as spla
 from scipy.linalg.lapack import dgetrf, dgetrs
 from scipy.spatial import cKDTree
 
-from comparison.problem import SIDE_NAMES, TIME_PROBES, Box, Dirichlet, Neumann, Problem
+from comparison.problem import SIDE_NAMES, Box, Dirichlet, Neumann, Problem, same_at_time_probes
 from comparison.registry import register_solver
 from comparison.solution import Solution
 from comparison.solver import ParameterError, Solver
@@ -689,11 +689,11 @@ class EFGSolver(Solver):
         return self._g_fixed if self._g_fixed is not None else self._g_at(t)
 
     def _constant_g(self, t_end: float) -> FloatArray | None:
-        """``g`` as one read-only array if it is the same at ``TIME_PROBES`` of ``t_end`` as at 0
-        (the test of :func:`comparison.problem.varies_in_time`), else None."""
-        g0 = self._g_at(0.0)
-        if any(not np.array_equal(self._g_at(c * t_end), g0) for c in TIME_PROBES):
+        """``g`` as one read-only array if it is the same at the time probes of ``t_end`` as at 0
+        (:func:`comparison.problem.same_at_time_probes`), else None."""
+        if not same_at_time_probes(self._g_at, t_end):
             return None
+        g0 = self._g_at(0.0)
         g0.flags.writeable = False
         return g0
 
