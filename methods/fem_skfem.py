@@ -912,16 +912,9 @@ class FemSkfem(LagrangeFem):
         out[self.free_dofs] = s.solve(s.explicit @ T + F_theta[self.free_dofs] - s.coupling @ g)
         return out
 
-    def conduction(self, T: FloatArray) -> tuple[sp.csr_matrix, FloatArray | None]:
-        """:math:`K(T)` and :math:`k'(T_h)` at the quadrature points (None for a k independent of T)."""
-        if self.K is not None:
-            return self.K, None
-        K, dk = self.conduction_entries(T)
-        assert self.pattern is not None
-        return self.pattern.matrix(K), dk
-
     def conduction_entries(self, T: FloatArray) -> tuple[FloatArray, FloatArray | None]:
-        """:meth:`conduction` with :math:`K(T)` as its entries on :attr:`pattern` (a nonlinear problem)."""
+        """:math:`K(T)` as its entries on :attr:`pattern` (a nonlinear problem), and :math:`k'(T_h)` at the
+        quadrature points (None for a k independent of T)."""
         if self.conduction_entries_fixed is not None:
             return self.conduction_entries_fixed, None
         problem, ops = self.problem, self.ops
@@ -933,13 +926,9 @@ class FemSkfem(LagrangeFem):
         """:math:`B(t, T) = \\sum_\\Gamma \\int q(x, t, T_h)\\,\\phi_i\\,ds` over the temperature-dependent fluxes."""
         return sum((part.ops.load(part.flux(t, T)) for part in self.exchange_parts), np.zeros(self.basis.N))
 
-    def boundary_flux_derivative(self, t: float, T: FloatArray) -> sp.csr_matrix:
-        """:math:`\\partial B/\\partial T = \\sum_\\Gamma \\int \\partial_T q(x, t, T_h)\\,\\phi_j\\phi_i\\,ds`."""
-        return sum((part.ops.weighted_mass(part.flux_derivative(t, T)) for part in self.exchange_parts),
-                   sp.csr_matrix((self.basis.N,) * 2)).tocsr()
-
     def boundary_flux_derivative_entries(self, t: float, T: FloatArray) -> FloatArray:
-        """:meth:`boundary_flux_derivative` as its entries on :attr:`pattern`."""
+        """:math:`\\partial B/\\partial T = \\sum_\\Gamma \\int \\partial_T q(x, t, T_h)\\,\\phi_j\\phi_i\\,ds` as its
+        entries on :attr:`pattern`."""
         assert self.pattern is not None
         total = np.zeros(self.pattern.nnz)
         for part in self.exchange_parts:
