@@ -40,10 +40,15 @@ def _difference_matrix(pairs: Pairs, w: FloatArray) -> sparse.csr_matrix:
 
 def kernel_gradient_weights(pairs: Pairs, kernel: Kernel, volume: FloatArray) -> FloatArray:
     """:math:`V_j\\nabla_i W_{ij} = V_j (W'(r_{ij})/r_{ij})\\,\\mathbf x_{ij}`, shape ``(dim, m)``."""
+    return pairs.xij * _kernel_gradient_scale(pairs, kernel, volume)
+
+
+def _kernel_gradient_scale(pairs: Pairs, kernel: Kernel, volume: FloatArray) -> FloatArray:
+    """:math:`V_j W'(r_{ij})/r_{ij}` per pair: :func:`kernel_gradient_weights` over :math:`\\mathbf x_{ij}`."""
     dim = pairs.xij.shape[0]
     f = pairs.radial(lambda r, h: kernel.dr_over_r(r, h, dim))
     f *= _at_j(volume, pairs)
-    return pairs.xij * f
+    return f
 
 
 def sph_gradient(pairs: Pairs, kernel: Kernel, volume: FloatArray) -> list[sparse.csr_matrix]:
@@ -829,8 +834,7 @@ def _corrected_gradient_compiled(
     dim, n = pairs.xij.shape[0], pairs.n
     indptr, indices, pair_slot, diag_slot = pairs.pattern
     if weights == "kgc":  # w = x_ij (V_j W'/r)
-        c = pairs.radial(lambda r, h: kernel.dr_over_r(r, h, dim))
-        c *= _at_j(volume, pairs)
+        c = _kernel_gradient_scale(pairs, kernel, volume)
         sign = 1.0
     else:  # w = -x_ij (V_j W)
         c = _at_j(volume, pairs) * pairs.radial(lambda r, h: kernel.value(r, h, dim))
