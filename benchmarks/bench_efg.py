@@ -8,11 +8,29 @@
 2. Set-up time (neighbours, MLS shape functions, VCI, sparse assembly, constraints) from
    21 x 21 to 321 x 321 nodes, with the ratios between successive sizes: linear in the
    number of nodes means a time ratio close to the node ratio (about 4).
-3. The SuperLU ordering of the plate's backward-Euler system (MLS, about 47 non-zeros per row
-   with the boundary multipliers): ``MMD_ATA``, what ``efg`` uses, against ``COLAMD``, SuperLU's
-   default: factorisation and solve times and the fill. When the ordering was chosen MMD_ATA
-   filled about as much and factorised 2-3 times and solved about 10 % faster (81 x 81: 0.2 s
-   and 2.6 ms against 0.6 s and 2.9 ms; 161 x 161: solves of 27 against 37 ms).
+3. The SuperLU orderings of the plate's backward-Euler saddle-point system (MLS, about 47 non-
+   zeros per row with the boundary multipliers) at 101, 141 and 201 nodes a side (1.1e4 to
+   4.1e4 rows), each factorised as ``efg`` does with its ``ordering`` parameter
+   (:func:`methods.efg.ordering.factorize`): ``ND``, its default, a geometric nested dissection
+   of the nodes with the multipliers after all nodes (the matrix permuted symmetrically,
+   SuperLU's NATURAL column order with SymmetricMode); ``MMD_ATA``, its default until December
+   2026; and ``COLAMD``, SuperLU's default, at 101 only: factorisation and solve (= one step) times, the fill and the residual.
+   The growth lines of ND are the step's time and memory: their targets are a 2D sparse LU's,
+   fill and solve O(n log n) (exponent 1.10 over these sizes) and factorisation at most O(n^1.5),
+   which nested dissection guarantees (George 1973) and minimum degree does not (MMD_ATA's lines
+   are printed beside them, without a verdict). Timings are bests (factorisation of 3, solve of
+   20): the host's memory bandwidth drifts by up to 2x between moments (42-89 GB/s). The
+   sizes start at 101 because from there the factors (49 MiB and more) are all beyond the 32
+   MiB L3: at 41 and 81 they fit in it or nearly (5 and 36 MiB) and the solve takes 0.8 ns an
+   entry against 1.2-1.4 from 101 on, which bent the solve's exponent over 41..161 to 1.54.
+   Measured (December 2026, this 2-core machine): ND fill 1.20, factorisation 1.28-1.49, solve
+   0.97-1.23 (meet); MMD_ATA fill 1.31 (misses n log n: over 41..161 it was 1.38), factorisation 1.53,
+   solve 1.22; at 201 x 201 ND fills 30 % less (249 against 354 MiB), factorises 2.1 times and
+   solves 1.5 times faster. ND's 1.20 is the exponent of ``n log(n / n0)`` with n0 of about 140
+   (the MLS stencil's separators are several node rows wide): fill per row 253, 364, 401, 462,
+   527 at 41, 81, 101, 141, 201 nodes a side. Ordering the multipliers among the nodes instead
+   is unstable with diagonal pivoting (residuals of 1e1 to 1e17) and with threshold pivoting
+   fills nearly as much as MMD_ATA.
 
 Section 2 runs only with ``--full`` or ``--sizes`` (``make bench`` has the set-up growth in
 fresh processes from ``bench_end_to_end.py``, section 5).
@@ -29,7 +47,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse.linalg as spla
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -38,6 +55,7 @@ import history  # noqa: E402
 
 from comparison import get_problem  # noqa: E402
 from methods.efg import EFGSolver  # noqa: E402
+from methods.efg.ordering import PermutedLU, factorize, system_order  # noqa: E402
 
 FIGURES: dict[str, float] = {}
 
@@ -111,44 +129,74 @@ def setup_scaling(resolutions: tuple[int, ...]) -> None:
     print("   (memory growth in fresh processes: benchmarks/bench_end_to_end.py section 5)")
 
 
-def lu_orderings(resolutions: tuple[int, ...], dt: float = 1e-4, solves: int = 20) -> None:
-    """Factorise the plate's backward-Euler saddle-point system with each SuperLU ordering."""
+#: the orderings of :func:`lu_orderings`, by their names in the table, as ``efg``'s ``ordering`` parameter
+#: (:func:`methods.efg.ordering.factorize`: ND permutes the system by :func:`~methods.efg.ordering.system_order`,
+#: computed once as efg does, and keeps that order in SuperLU).
+ORDERINGS = {"ND": "nested-dissection", "MMD_ATA": "mmd_ata", "COLAMD": "colamd"}
+
+
+def lu_orderings(resolutions: tuple[int, ...], dt: float = 1e-4, solves: int = 20, colamd_max: int = 101) -> None:
+    """Factorise the plate's backward-Euler saddle-point system with each ordering (COLAMD up to
+    ``colamd_max``); the growth of fill, factorisation and solve for ND (efg's default) and MMD_ATA."""
     problem = get_problem("plate").with_(output_times=(dt,))
-    print(f"SuperLU orderings of the backward-Euler system (plate, dt = {dt:g}; best of 3, median of {solves} solves)")
-    print(f"  {'N':>5} {'ordering':>8} {'rows':>8} {'factorise s':>11} {'solve ms':>9} {'nnz(L+U)':>10}")
-    grow: dict[str, list[float]] = {"rows": [], "factorise": [], "solve": [], "fill": []}
+    print(f"SuperLU orderings of the backward-Euler system (plate, dt = {dt:g}; factorisation best of 3, "
+          f"solve best of {solves}: the host's memory bandwidth drifts, a best is the machine's figure)")
+    print(f"  {'N':>5} {'ordering':>8} {'rows':>8} {'factorise s':>11} {'solve ms':>9} {'nnz(L+U)':>10} "
+          f"{'MiB':>6} {'residual':>9}")
+    grow: dict[str, dict[str, list[float]]] = {k: {"factorise": [], "solve": [], "fill": []} for k in ("ND", "MMD_ATA")}
+    rows = []
     for N in resolutions:
         solver = EFGSolver()
         solver.setup(problem, N, dt=dt, theta=1.0)
         S, _ = solver._system(solver.M / dt + solver.K)  # what efg factorises once per step size
-        b = np.ones(S.shape[0])
-        for ordering in ("MMD_ATA", "COLAMD"):
+        rows.append(S.shape[0])
+        b = np.random.default_rng(0).random(S.shape[0])
+        order = system_order(S, solver.nodes)
+        for ordering, name in ORDERINGS.items():
+            if ordering == "COLAMD" and N > colamd_max:
+                continue
             factorise = np.inf
             for _ in range(3):
                 t0 = time.perf_counter()
-                lu = spla.splu(S, permc_spec=ordering)
+                lu = factorize(S, name, order)  # what efg factorises, permutation included
                 factorise = min(factorise, time.perf_counter() - t0)
             times = []
             for _ in range(solves):
                 t0 = time.perf_counter()
-                lu.solve(b)
+                x = lu.solve(b)
                 times.append(time.perf_counter() - t0)
-            print(f"  {N:5d} {ordering:>8} {S.shape[0]:8d} {factorise:11.3f} {1e3 * np.median(times):9.2f} "
-                  f"{lu.L.nnz + lu.U.nnz:10d}")
-            if ordering == "MMD_ATA":
-                grow["rows"].append(S.shape[0])
-                grow["factorise"].append(factorise)
-                grow["solve"].append(float(np.median(times)))
-                grow["fill"].append(lu.L.nnz + lu.U.nnz)
-                FIGURES[f"lu_solve_ms[{N}]"] = 1e3 * float(np.median(times))
-    if len(grow["rows"]) >= 2:
-        why = "sparse LU of a 2D mesh with a fill-reducing order: fill ~ n log n, factorisation ~ n^1.5"
-        FIGURES["lu_factorise_growth"] = history.growth_line("LU factorisation time (MMD_ATA)", grow["rows"],
-                                                             grow["factorise"], target=1.5, tolerance=0.3, why=why)[0]
-        FIGURES["lu_solve_growth"] = history.growth_line("LU solve time = step (MMD_ATA)", grow["rows"], grow["solve"],
-                                                         target=1.1, tolerance=0.2, why="~ fill, n log n")[0]
-        FIGURES["lu_fill_growth"] = history.growth_line("LU fill = step memory (MMD_ATA)", grow["rows"], grow["fill"],
-                                                        target=1.1, tolerance=0.2, why="n log n")[0]
+            fill = lu.nnz if isinstance(lu, PermutedLU) else lu.L.nnz + lu.U.nnz
+            residual = float(np.abs(S @ x - b).max() / np.abs(b).max())
+            print(f"  {N:5d} {ordering:>8} {S.shape[0]:8d} {factorise:11.3f} {1e3 * min(times):9.2f} "
+                  f"{fill:10d} {12 * fill / 2**20:6.0f} {residual:9.1e}")
+            if ordering in grow:
+                grow[ordering]["factorise"].append(factorise)
+                grow[ordering]["solve"].append(min(times))
+                grow[ordering]["fill"].append(fill)
+                FIGURES[f"lu_solve_ms[{ordering},{N}]"] = 1e3 * min(times)
+                FIGURES[f"lu_fill[{ordering},{N}]"] = fill
+        del solver, S
+    if len(rows) < 2:
+        return
+    nlogn = history.n_log_n_exponent(rows)
+    smallest = 12 * min(min(g["fill"]) for g in grow.values()) / 2**20
+    regime = "all beyond it: the solves stream from memory at every size" if smallest > 32 else \
+        "not all beyond it: the smaller solves run (partly) in cache and the exponents are bent up"
+    print(f"  (factors 12 bytes an entry, the smallest {smallest:.0f} MiB against the 32 MiB L3, {regime}; "
+          f"n log n grows with exponent {nlogn:.2f} over these rows)")
+    for ordering, key, why in (
+            ("ND", "nd_lu", "2D nested dissection (George 1973), efg's default"),
+            ("MMD_ATA", "lu", "minimum degree of A^T A, ordering=mmd_ata: no such bound, beside ND's")):
+        g, reference = grow[ordering], ordering != "ND"
+        FIGURES[f"{key}_fill_growth"] = history.growth_line(f"LU fill = step memory ({ordering})", rows, g["fill"],
+                                                            target=round(nlogn, 2), why=f"n log n, {why}",
+                                                            reference=reference)[0]
+        FIGURES[f"{key}_factorise_growth"] = history.growth_line(
+            f"LU factorisation time ({ordering})", rows, g["factorise"], at_most=1.5 + history.EXPONENT_TOLERANCE,
+            why=f"n^1.5 at most, {why}", reference=reference)[0]
+        FIGURES[f"{key}_solve_growth"] = history.growth_line(f"LU solve time = step ({ordering})", rows, g["solve"],
+                                                             target=round(nlogn, 2), reference=reference,
+                                                             why="~ the fill, n log n, from memory")[0]
 
 
 def main() -> None:
@@ -167,7 +215,7 @@ def main() -> None:
         setup_scaling(sizes)
     else:
         print("set-up growth (time and memory, fresh processes, to 1e5 nodes): benchmarks/bench_end_to_end.py section 5")
-    lu_orderings((21, 41, 81) if args.quick else (41, 81, 161))
+    lu_orderings((41, 61, 81) if args.quick else (101, 141, 201))
     history.keep("efg" + ("-quick" if args.quick else ""), FIGURES)
 
 

@@ -314,3 +314,51 @@ def test_registry_parameters_and_support():
         built(sine_problem(1), 11, weight="spline")  # a choice: refused at construction
     with pytest.raises(ParameterError, match="d_max"):
         built(sine_problem(1), 11, d_max=0.5)  # a range: refused by setup
+
+
+# -- the LU ordering ---------------------------------------------------------------------------
+def test_nested_dissection_is_a_permutation_with_each_separator_after_its_halves():
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    from methods.efg.ordering import nested_dissection
+
+    xy = np.random.default_rng(3).random((2, 3000))
+    pairs = cKDTree(xy.T).query_pairs(0.04, output_type="ndarray")
+    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(3000, 3000)).tocsr()
+    G = G + G.T
+    p = nested_dissection(G, xy, leaf=64)
+    assert np.array_equal(np.sort(p), np.arange(3000))  # a permutation
+    # the last vertices are the top separator: removing them splits the graph into two parts
+    position = np.empty(3000, dtype=int)
+    position[p] = np.arange(3000)
+    low = xy[0] < np.median(xy[0]) if np.ptp(xy[0]) >= np.ptp(xy[1]) else xy[1] < np.median(xy[1])
+    rows, cols = G.nonzero()
+    top = position >= 3000 - np.count_nonzero(low & np.isin(np.arange(3000), rows[~low[cols]]))
+    crossing = (low[rows] != low[cols]) & ~top[rows] & ~top[cols]
+    assert not crossing.any()  # no edge joins the two halves past the separator
+
+
+def test_nested_dissection_fills_less_than_minimum_degree_on_the_plate():
+    from methods.efg.ordering import factorize, system_order
+
+    s = built(get_problem("plate"), 81, dt=1e-4)
+    s._kmax = float(abs(s.K).max())
+    S, _ = s._system(s.M / 1e-4 + s.K)  # the backward-Euler saddle point of bench_efg.py
+    nd, mmd = factorize(S, "nested-dissection", system_order(S, s.nodes)), factorize(S, "mmd_ata")
+    b = np.random.default_rng(0).random(S.shape[0])
+    for lu in (nd, mmd):
+        assert np.abs(S @ lu.solve(b) - b).max() < 1e-12 * np.abs(b).max()  # measured 4e-15: stable pivots
+    # measured 2.50e6 against 3.16e6 entries (0.79); minimum degree has no 2D fill bound, ND's is n log n
+    assert nd.nnz < 0.9 * (mmd.L.nnz + mmd.U.nnz)
+
+
+@pytest.mark.parametrize("bc", ["lagrange", "penalty"])
+def test_orderings_give_the_same_solution(bc):
+    prob = get_problem("mixed-2d-neumann").with_(output_times=(0.01, 0.05))
+    ref = run(prob, 21, dt=1e-3, bc=bc, ordering="mmd_ata").solution.values
+    for ordering in ("nested-dissection", "colamd"):
+        values = run(prob, 21, dt=1e-3, bc=bc, ordering=ordering).solution.values
+        # the same systems solved, round-off apart: measured 3e-12 (lagrange), 1.5e-10 with the penalty's 1e6
+        # (its conditioning times the unit round-off)
+        assert np.abs(values - ref).max() < (1e-10 if bc == "lagrange" else 1e-8) * np.abs(ref).max()

@@ -48,6 +48,7 @@ from comparison.timestep import fixed_step, implicit_step
 from ..fem_common import TIME_INTEGRATORS, march
 from .assembly import CellPattern, SparseSum, SumPattern, assemble_cells, cell_blocks, sum_sparse
 from .mls import BASES, SUPPORTS, WEIGHTS, hat_functions, mls_shape_functions, pad_neighbours, query_neighbours, shape_matrix
+from .ordering import ORDERINGS, factorize, system_order
 from .quadrature import gauss_cells, gauss_grid, segment_points, triangle_cells, vci_correction
 
 FloatArray = npt.NDArray[np.float64]
@@ -66,10 +67,9 @@ MAP_ENTRIES = 1 << 22
 
 
 def _lu(A: sp.spmatrix) -> Any:
-    """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: on the plate's MLS
-    systems (about 47 non-zeros per row, with the boundary multipliers) it fills about as much
-    as SuperLU's default COLAMD but factorises and solves faster (``benchmarks/bench_efg.py``
-    measures both orderings)."""
+    """SuperLU of ``A`` with the minimum-degree ordering of ``A^T A``: the nodal interpolation
+    matrix ``Phi`` of the initial values, solved once (the systems of the steps take the
+    ``ordering`` parameter's, :meth:`EFGSolver._factorize`)."""
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_ATA")
 
 
@@ -83,11 +83,6 @@ class DenseLU:
 
     def solve(self, b: FloatArray) -> FloatArray:
         return dgetrs(self.lu, self.piv, b)[0]
-
-
-def _factorize(S: sp.spmatrix | FloatArray) -> Any:
-    """The LU of a system assembled by :class:`SumPattern`: dense (:class:`DenseLU`) or sparse (:func:`_lu`)."""
-    return DenseLU(S) if isinstance(S, np.ndarray) else _lu(S)
 
 
 class PointMaps(NamedTuple):
@@ -154,6 +149,12 @@ class EFGSolver(Solver):
     penalty : float
         ``beta = penalty * max|K_ij|`` for ``bc="penalty"``: adds ``beta C^T C`` to the
         matrix and ``beta C^T g`` to the right-hand side, ``C`` the constraint rows above.
+    ordering : "nested-dissection" | "mmd_ata" | "colamd"
+        SuperLU's fill-reducing order of the sparse systems (:mod:`.ordering`): a geometric
+        nested dissection of the nodes, the multipliers last (default; fill ``O(n log n)`` in
+        2D), or SuperLU's minimum-degree orderings of ``A^T A`` or COLAMD. On the plate
+        (101-201 nodes a side) nested dissection fills 20-30 % less than ``mmd_ata`` and
+        solves a step 1.2-1.9 times faster (``benchmarks/bench_efg.py``).
     dt, theta
         Time step (a number, "auto" or a rule "C*dx^p") and theta-scheme weight (1 backward
         Euler, 0.5 Crank-Nicolson).
@@ -198,6 +199,7 @@ class EFGSolver(Solver):
         "bc": "lagrange",
         "multipliers": "boundary",
         "penalty": 1e6,
+        "ordering": "nested-dissection",
         "dt": "auto",
         "theta": 1.0,
         "time_integrator": "theta",
@@ -215,6 +217,7 @@ class EFGSolver(Solver):
         "support": SUPPORTS,
         "integration": ("gauss", "vci"),
         "bc": ("lagrange", "penalty"),
+        "ordering": ORDERINGS,
         "multipliers": ("boundary", "nodes"),
         "nonlinear_solver": ("newton", "picard"),
         "distribution": ("auto", "regular", "irregular", "mesh", "poisson"),
@@ -304,6 +307,7 @@ class EFGSolver(Solver):
         self._layout = None if self._pattern is None else self._system_layout()
         self._factors: dict[tuple[float, float], Any] = {}
         self._factorizations = 0
+        self._order: IntArray | None = None  # the nested-dissection order of the systems' rows, once
         self._has_load = problem.has_source or any(entry[4] for entry in self._flux)
         self.counters = {
             "dofs": n,
@@ -881,7 +885,18 @@ class EFGSolver(Solver):
 
     def _solve_system(self, A: sp.spmatrix, b: FloatArray, g: FloatArray) -> FloatArray:
         S, factor = self._system(A)
-        return _lu(S).solve(self._rhs(b, g, factor))[: self.n]
+        return self._factorize(S).solve(self._rhs(b, g, factor))[: self.n]
+
+    def _factorize(self, S: sp.spmatrix | FloatArray) -> Any:
+        """The LU of a system of the nodes (then the multipliers): dense (:class:`DenseLU`) or
+        SuperLU's in the ``ordering`` parameter's order (:func:`.ordering.factorize`; the
+        nested dissection is computed once, from the first sparse system's node graph)."""
+        if isinstance(S, np.ndarray):
+            return DenseLU(S)
+        ordering = self.params["ordering"]
+        if ordering == "nested-dissection" and (self._order is None or self._order.size != S.shape[0]):
+            self._order = system_order(S, self.nodes)
+        return factorize(S, ordering, self._order)
 
     def _system_layout(self) -> tuple[SumPattern, FloatArray]:
         """The pattern of :meth:`_system` of a matrix ``A`` on the cell pattern, and the data of
@@ -910,7 +925,7 @@ class EFGSolver(Solver):
     def _solve_patterned(self, A: FloatArray, b: FloatArray, g: FloatArray) -> FloatArray:
         """:meth:`_solve_system` for the matrix with the cell pattern's data ``A``."""
         S, factor = self._patterned_system(A)
-        return _factorize(S).solve(self._rhs(b, g, factor))[: self.n]
+        return self._factorize(S).solve(self._rhs(b, g, factor))[: self.n]
 
     # -- time marching -----------------------------------------------------------------
     def solve(self) -> Solution:
@@ -990,7 +1005,7 @@ class EFGSolver(Solver):
             b = self.M @ mass / dt - (1 - theta) * (self._operator(t_old) @ a)
             if self._has_load:
                 b += theta * F_new + (1 - theta) * F_old
-            return _lu(S).solve(self._rhs(b, g, factor))[: self.n]
+            return self._factorize(S).solve(self._rhs(b, g, factor))[: self.n]
         # round-off: the same dt
         key = next((k for k in self._factors if abs(k[0] - dt) <= 1e-10 * dt and k[1] == theta), (dt, theta))
         if key not in self._factors:
@@ -998,7 +1013,7 @@ class EFGSolver(Solver):
             M_dt = self.M / dt
             S, factor = self._system(M_dt + theta * A)
             explicit = (M_dt - (1 - theta) * A).tocsr()
-            self._factors[key] = (_lu(S), factor, explicit)
+            self._factors[key] = (self._factorize(S), factor, explicit)
             self._factorizations += 1
         lu, factor, explicit = self._factors[key]
         b = explicit @ mass  # theta = 1 wherever mass is not a (BDF2): explicit = M/dt there
