@@ -203,6 +203,37 @@ def test_stability_estimate_with_the_compiled_kernel_gives_the_scipy_estimate() 
     assert abs(lam_kernel - lam_scipy) <= 1e-8 * abs(lam_scipy)
 
 
+@pytest.mark.parametrize("case", ["brookshaw-2d", "brookshaw-2d-jitter", "msph-2d-jitter", "fo-ssph-3d"])
+def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str) -> None:
+    """The compiled Lanczos steps (unnormalised vectors, two passes a step) on every layout give the
+    alpha and beta of the textbook recurrence on the same matrix, I + h L or its symmetric part."""
+    pytest.importorskip("numba")
+    from methods.particles.integrators import _ProductLanczos
+    from methods.particles.kernels_numba import CompiledEuler, KernelLanczos
+
+    name, problem, N, params = OPERATORS[case]
+    L = _particle_operator(name, problem, N, **params)
+    n = L.shape[0]
+    h = 1.0 / abs(L).max()
+    symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
+    M = sparse.identity(n) + h * (L if symmetric else 0.5 * (L + L.T))
+    plain = _ProductLanczos(lambda v: M @ v, n)
+    reference = [plain.step() for _ in range(8)]
+    layouts = [CompiledEuler(L), CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)]
+    assert {k.format for k in layouts} >= {"dia", "csr"}  # (and "stencil" on the lattices)
+    for kernel in layouts:
+        steps = KernelLanczos(kernel, h, symmetric_part=not symmetric)
+        got = [steps.step() for _ in range(8)]
+        # the same recurrence in another order of sums: round-off, grown over 8 steps to ~1e-12
+        assert np.allclose([g[:2] for g in got], [r[:2] for r in reference], rtol=1e-9, atol=1e-12)
+        assert abs(got[1][2]) <= 1e-12 * (abs(got[0][0]) + got[0][1])  # a symmetric M: v_0 . g = 0
+    if not symmetric:  # on L itself the second step sees the asymmetry (the symmetry test)
+        for kernel in layouts:
+            steps = KernelLanczos(kernel, h)
+            (a0, b0, _), (_, _, orth) = steps.step(), steps.step()
+            assert abs(orth) > 1e-6 * (abs(a0) + b0)
+
+
 def test_explicit_dt_above_the_limit_is_refused_unless_allowed() -> None:
     L = _laplacian_1d(50)
     s = _system(L, np.zeros(50))

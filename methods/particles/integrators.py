@@ -38,6 +38,7 @@ as ``stability_s``); with ``dt`` unset they take ``safety`` times that limit.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.util
 import math
@@ -558,40 +559,6 @@ class StabilityEstimate:
     seconds: float = 0.0
 
 
-class _KernelProduct:
-    """``v -> v + h L v`` by one step of the compiled Euler kernel (``c = 0``) with the thread count
-    its :class:`~.kernels_numba.ThreadChooser` picks: a product costs about what a step of the run
-    costs. ``v`` is copied into the kernel's padded state, the step writes its result into one of
-    three padded buffers in turn, and the product is that buffer's window (no copy out; a result
-    is overwritten three products later: :func:`_lanczos` holds two)."""
-
-    def __init__(self, kernel: Any, h: float) -> None:
-        self.kernel, self.h = kernel, h
-        size = kernel.n if kernel.format == "csr" else kernel.size  # the state's layout (zero pads)
-        self.state, self.ring = np.zeros(size), np.zeros((3, size))
-        self.zero = np.zeros(kernel.n)
-        self.window = slice(0, kernel.n) if kernel.format == "csr" else slice(kernel.pad, kernel.pad + kernel.n)
-        self.calls = 0
-
-    def __call__(self, v: FloatArray) -> FloatArray:
-        import numba
-
-        self.state[self.window] = v
-        self.calls += 1
-        out = self.ring[self.calls % 3]
-        chooser = self.kernel.threads  # the thread count the steps run with (a shared machine)
-        nt = chooser.pick() if len(chooser.per_step) < len(chooser.options) else chooser.best()  # no exploring
-        previous = numba.get_num_threads()
-        numba.set_num_threads(nt)
-        try:
-            start = time.perf_counter()
-            self.kernel._call(self.state, out, self.zero, self.h, 1)  # out <- M state (and a copy back into state)
-            chooser.record(nt, time.perf_counter() - start)
-        finally:
-            numba.set_num_threads(previous)
-        return out[self.window]
-
-
 def _kernel_scale(kernel: Any) -> float:
     """The largest stored weight of a compiled operator in modulus (the scale of its diagonal)."""
     w = kernel.data if kernel.format == "csr" else kernel.coef
@@ -633,57 +600,81 @@ def _lanczos_update() -> Callable[[FloatArray, FloatArray, FloatArray, float], t
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(_lanczos_update_py)  # type: ignore[no-any-return]
 
 
-def _lanczos(product: Callable[[FloatArray], FloatArray], n: int, *, symmetric_check: bool, k_min: int = 8,
-             k_max: int = 40, rtol: float = 0.03, seed: int = 0) -> tuple[float, float, float, float, int, bool]:
-    """The extreme Ritz values of a symmetric ``product`` after ``k`` Lanczos steps (Golub & Van Loan,
+class _ProductLanczos:
+    """Lanczos steps on a symmetric ``product`` (``v -> A v``) from a random start (uniform, seeded),
+    the vector updates one compiled pass pair (:func:`_lanczos_update`) on one thread. :meth:`step`
+    returns ``(alpha, beta, orth)`` as :class:`~.kernels_numba.KernelLanczos` does (``orth`` at the
+    second step only, else 0)."""
+
+    def __init__(self, product: Callable[[FloatArray], FloatArray], n: int, seed: int = 0) -> None:
+        self.product, self.update = product, _lanczos_update()
+        v = np.random.default_rng(seed).random(n)  # uniform: a third of a normal sample's cost, as good a start
+        v -= 0.5
+        v *= 1.0 / math.sqrt(float(np.add.reduce(v * v)))  # no BLAS: its threads wait for a core on a busy machine
+        self.v, self.v_prev, self.b, self.k = v, np.zeros(n), 0.0, 0
+
+    def step(self) -> tuple[float, float, float]:
+        self.k += 1
+        w = self.product(self.v)
+        orth = float(np.add.reduce(self.v_prev * w)) - self.b if self.k == 2 else 0.0
+        a, ww = self.update(w, self.v, self.v_prev, self.b)
+        self.b = b = math.sqrt(ww)
+        if b > 0.0:
+            w *= 1.0 / b
+        self.v_prev, self.v = self.v, w
+        return a, b, orth
+
+
+def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = 8, k_max: int = 40,
+             rtol: float = 0.03) -> tuple[float, float, float, float, int, bool]:
+    """The extreme Ritz values of a symmetric operator after ``k`` Lanczos steps (Golub & Van Loan,
     *Matrix Computations*, 4th ed., 10.1), with their residual norms ``|beta_k s_k|`` (Parlett,
     *The Symmetric Eigenvalue Problem*, 13.2: an eigenvalue lies within it of the Ritz value).
+    ``steps.step()`` takes one step and returns ``(alpha, beta, orth)``
+    (:class:`_ProductLanczos`, or :class:`~.kernels_numba.KernelLanczos` on a compiled operator).
 
     Steps until ``k >= k_min`` and the lower end's residual is at most ``rtol`` times the spread
     of the Ritz values (or ``k_max``, or an invariant subspace). With ``symmetric_check``, the
     second step tests the symmetry of the operator for free: ``v_0^T (A v_1) = beta_1`` holds
-    for a symmetric ``A`` (to round-off), and differs for random ``v_0, v_1`` when ``A`` is not.
-    The vector updates are one compiled pass pair (:func:`_lanczos_update`), on one thread.
+    for a symmetric ``A`` (to round-off; ``orth`` is the difference), and differs for random
+    ``v_0, v_1`` when ``A`` is not.
 
     Returns ``(theta_min, r_min, theta_max, r_max, k, symmetric)`` (``symmetric`` False: the
     check failed and the values are meaningless).
     """
-    from scipy.linalg import eigh_tridiagonal
+    from scipy.linalg.lapack import dstev  # the tridiagonal eigenproblem, without eigh_tridiagonal's checks
 
-    update = _lanczos_update()
-    v = np.random.default_rng(seed).random(n)  # uniform: a third of a normal sample's cost, as good a start
-    v -= 0.5
-    v *= 1.0 / math.sqrt(float(np.add.reduce(v * v)))  # no BLAS: its threads wait for a core on a busy machine
-    v_prev = np.zeros(n)
     alpha: list[float] = []
     beta: list[float] = []
-    b = 0.0
     theta = (0.0, 0.0, 0.0, 0.0)
     for k in range(1, k_max + 1):
-        w = product(v)
-        if symmetric_check and k == 2 and abs(float(np.add.reduce(v_prev * w)) - b) > 1e-10 * (abs(alpha[0]) + b):
+        a, b, orth = steps.step()
+        if symmetric_check and k == 2 and abs(orth) > 1e-10 * (abs(alpha[0]) + beta[0]):
             return 0.0, 0.0, 0.0, 0.0, k, False
-        a, ww = update(w, v, v_prev, b)
-        b = math.sqrt(ww)
         alpha.append(a)
         beta.append(b)
         broke = b <= 1e-13 * (abs(a) + (beta[-2] if k > 1 else 0.0))
         if k >= k_min or broke or k == k_max:
-            ev, vec = eigh_tridiagonal(np.array(alpha), np.array(beta[:-1]))
+            ev, vec, info = dstev(np.array(alpha), np.array(beta[:-1]), compute_v=1)
+            if info != 0:  # LAPACK's QL iteration did not converge: scipy's checked driver instead
+                ev, vec = scipy.linalg.eigh_tridiagonal(np.array(alpha), np.array(beta[:-1]))
             r = np.abs(b * vec[-1, [0, -1]])
             theta = (float(ev[0]), float(r[0]), float(ev[-1]), float(r[1]))
             if broke or theta[1] <= rtol * float(ev[-1] - ev[0]):
                 break
-        w *= 1.0 / b
-        v_prev, v = v, w
     return (*theta, k, True)
 
 
-def warm_stability() -> None:
-    """Compile (or load from numba's cache) the Lanczos update of :func:`dominant_eigenvalue`;
+def warm_stability(compiled: bool = True) -> None:
+    """Compile (or load from numba's cache) the Lanczos update of :func:`dominant_eigenvalue` and, with
+    ``compiled``, its steps on the compiled kernels' layouts (about 0.3 s to load, once a process);
     call it inside a solver's ``with self.jit():`` so that this counts as JIT time, not as
     ``stability_s``."""
     _lanczos_update()(np.zeros(1), np.zeros(1), np.zeros(1), 0.0)
+    if compiled and numba_available():
+        from .kernels_numba import warm_lanczos
+
+        warm_lanczos()
 
 
 def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex, str, int]:
@@ -702,10 +693,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     on jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler
     limit :math:`-2x / (x^2 + y^2)` by 0.1 %).
 
-    With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the
-    products are steps of the run's own kernel (``v + h A v``, ``h`` its largest weight's
-    inverse), so the estimate costs about as many steps as it takes products; a non-symmetric
-    ``A`` adds a product by ``A^T`` (scipy's CSC view of ``A``, no transpose built) to each.
+    With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the Lanczos
+    steps run on the kernel's own layout (:class:`~.kernels_numba.KernelLanczos`, on
+    ``I + h A``, ``h`` its largest weight's inverse): a step is one compiled pass of the product
+    with the step's two dot products and one orthogonalisation pass, about the cost of an Euler
+    step; on a non-symmetric ``A`` a step of the symmetric part adds ``A^T v``, scattered by each
+    thread's share of rows into a vector of its own (2.6-2.9 Euler steps a Lanczos step).
+    Without it, products by scipy (``A^T``: the CSC view of ``A``, no transpose built).
     Small operators (``n <= 64``): dense eigenvalues.
 
     Returns ``(eigenvalue, how, products)`` (products by ``A`` or ``A^T``).
@@ -717,35 +711,57 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         ev = np.linalg.eigvals(sparse.csr_matrix(A).toarray())
         return complex(ev[np.argmax(np.abs(ev))]), "dense", 0
     A = sparse.csr_matrix(A)
-    how = "lanczos"
     scale = _kernel_scale(kernel) if kernel is not None else 0.0
-    h = 1.0 / scale if scale > 0.0 else 1.0
-    if scale > 0.0:  # the kernel's step v + h A v, h A of order one
-        product: Callable[[FloatArray], FloatArray] = _KernelProduct(kernel, h)
-    else:
-        def product(v: FloatArray) -> FloatArray:
-            return A @ v
-    lo, r_lo, hi, r_hi, k, symmetric = _lanczos(product, n, symmetric_check=True)
-    products = k
-    if not symmetric:  # the symmetric part H = (A + A^T) / 2: one more product, by A^T (scipy's CSC view)
-        how = "lanczos-symmetric-part"
+    threads: contextlib.AbstractContextManager[Any]
+    if scale > 0.0:  # the steps on the kernel's layout, of I + h A (h A of order one)
+        from .kernels_numba import KernelLanczos
+
+        h, shift = 1.0 / scale, 1.0
+
+        def steps(symmetric_part: bool) -> Any:
+            return KernelLanczos(kernel, h, symmetric_part=symmetric_part)
+        threads = _threads(kernel)
+    else:  # products by scipy, of A; the symmetric part's A^T by the CSC view of A (no transpose built)
+        h, shift = 1.0, 0.0
         AT = A.T
 
+        def product(v: FloatArray) -> FloatArray:
+            return A @ v
+
         def product_h(v: FloatArray) -> FloatArray:
-            w = product(v)  # v + h A v (kernel) or A v
-            if scale > 0.0:
-                w += v  # 2 v + h A v
-                w += h * (AT @ v)
-            else:
-                w += AT @ v
-            w *= 0.5  # v + h H v, or H v
+            w = A @ v
+            w += AT @ v
+            w *= 0.5
             return w
-        lo, r_lo, hi, r_hi, k, _ = _lanczos(product_h, n, symmetric_check=False)
-        products += 2 * k
-    if scale > 0.0:
-        lo, r_lo, hi, r_hi = (lo - 1.0) / h, r_lo / h, (hi - 1.0) / h, r_hi / h
-    low, high = lo - r_lo, hi + r_hi
-    return _farther(low, high), how, products
+
+        def steps(symmetric_part: bool) -> Any:
+            return _ProductLanczos(product_h if symmetric_part else product, n)
+        threads = contextlib.nullcontext()
+    how = "lanczos"
+    with threads:
+        lo, r_lo, hi, r_hi, k, symmetric = _lanczos(steps(False), symmetric_check=True)
+        products = k
+        if not symmetric:  # the symmetric part H = (A + A^T) / 2: a product by A and one by A^T a step
+            how = "lanczos-symmetric-part"
+            lo, r_lo, hi, r_hi, k, _ = _lanczos(steps(True), symmetric_check=False)
+            products += 2 * k
+    lo, r_lo, hi, r_hi = (lo - shift) / h, r_lo / h, (hi - shift) / h, r_hi / h
+    return _farther(lo - r_lo, hi + r_hi), how, products
+
+
+@contextlib.contextmanager
+def _threads(kernel: Any) -> Iterator[None]:
+    """numba's thread count set, for the block, to the one ``kernel``'s steps run fastest with (its
+    :class:`~.kernels_numba.ThreadChooser`: on a shared machine one thread may beat two)."""
+    import numba
+
+    chooser = kernel.threads
+    previous = numba.get_num_threads()
+    numba.set_num_threads(chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0])
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
 
 
 def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, float]:

@@ -36,6 +36,8 @@ wanted (:func:`methods.particles.integrators.compiled_euler` does).
 
 from __future__ import annotations
 
+import functools
+import math
 import time
 import types
 
@@ -166,6 +168,40 @@ def _own1(acc, mt, src, base, offs, k, coef, j, rs):  # pragma: no cover - compi
         acc[r] = acc[r] + d0[r] * s0[r]
 
 
+@numba.njit(inline="always", fastmath=_CONTRACT, boundscheck=False)
+def _tile(acc, mt, src, base, offs, coef, k0, k1, c0, rs, t0):  # pragma: no cover - compiled
+    """``acc[r] = sum_k w_k src[base + offs[k] + r]`` for the ``mt`` rows of a tile starting ``t0`` rows
+    into its segment (offsets ``k0:k1``, weights from ``c0``, ``rs`` rows a diagonal or 0 when shared),
+    eight diagonals a pass, in increasing offset order."""
+    for r in range(mt):
+        acc[r] = 0.0
+    k = k0
+    if rs == 0:
+        while k + 8 <= k1:
+            _shared8(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+            k += 8
+        if k + 4 <= k1:
+            _shared4(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+            k += 4
+        if k + 2 <= k1:
+            _shared2(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+            k += 2
+        if k < k1:
+            _shared1(acc, mt, src, base, offs, k, coef, c0 + k - k0)
+    else:
+        while k + 8 <= k1:
+            _own8(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+            k += 8
+        if k + 4 <= k1:
+            _own4(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+            k += 4
+        if k + 2 <= k1:
+            _own2(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+            k += 2
+        if k < k1:
+            _own1(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT, boundscheck=False)
 def segment_euler(seg, groups, offs, coef, up, bp, pad, C, h, steps, tile, acc_size):  # pragma: no cover - compiled
     """``steps`` explicit Euler steps with ``L`` as row segments (see :class:`CompiledEuler`):
@@ -190,33 +226,7 @@ def segment_euler(seg, groups, offs, coef, up, bp, pad, C, h, steps, tile, acc_s
                 for t0 in range(0, m, step):
                     mt = min(step, m - t0)
                     base = pad + r0 + t0
-                    for r in range(mt):
-                        acc[r] = 0.0
-                    k = k0
-                    if rs == 0:
-                        while k + 8 <= k1:
-                            _shared8(acc, mt, src, base, offs, k, coef, c0 + k - k0)
-                            k += 8
-                        if k + 4 <= k1:
-                            _shared4(acc, mt, src, base, offs, k, coef, c0 + k - k0)
-                            k += 4
-                        if k + 2 <= k1:
-                            _shared2(acc, mt, src, base, offs, k, coef, c0 + k - k0)
-                            k += 2
-                        if k < k1:
-                            _shared1(acc, mt, src, base, offs, k, coef, c0 + k - k0)
-                    else:
-                        while k + 8 <= k1:
-                            _own8(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
-                            k += 8
-                        if k + 4 <= k1:
-                            _own4(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
-                            k += 4
-                        if k + 2 <= k1:
-                            _own2(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
-                            k += 2
-                        if k < k1:
-                            _own1(acc, mt, src, base, offs, k, coef, c0 + (k - k0) * rs + t0, rs)
+                    _tile(acc, mt, src, base, offs, coef, k0, k1, c0, rs, t0)
                     sb, cb, db = src[base:base + mt], c[r0 + t0:r0 + t0 + mt], dst[base:base + mt]
                     for r in range(mt):
                         db[r] = sb[r] + h * (acc[r] + cb[r])
@@ -310,14 +320,21 @@ def segment_gershgorin(seg, offs, coef, n, nt):  # pragma: no cover - compiled
         mine = cols[numba.get_thread_id()]
         for k in range(k0, k1):
             off = offs[k]
-            for r in range(m):
-                w = coef[c0 + (k - k0) * rs + r]
-                if off == 0:
-                    d[r0 + r] += w
-                elif w != 0.0 and 0 <= r0 + r + off < n:  # (a zero's column may lie outside the operator)
-                    a = 0.5 * abs(w)
-                    radius[r0 + r] += a
-                    mine[r0 + r + off] += a
+            w = coef[c0 + (k - k0) * rs:]
+            if off == 0:
+                for r in range(m):
+                    d[r0 + r] += w[r]
+                continue
+            # the rows whose column r0 + r + off lies in the operator (outside it the stored weights
+            # are zeros): a loop without branches, which vectorises
+            lo, hi = max(0, -(r0 + off)), min(m, n - r0 - off)
+            if hi <= lo:
+                continue
+            ws, row, col = w[lo:hi], radius[r0 + lo:r0 + hi], mine[r0 + lo + off:r0 + hi + off]
+            for r in range(hi - lo):
+                row[r] += 0.5 * abs(ws[r])
+            for r in range(hi - lo):
+                col[r] += 0.5 * abs(ws[r])
     acc_d = acc_r = 0.0
     for i in range(n):
         acc_d += dd[i]
@@ -328,6 +345,242 @@ def segment_gershgorin(seg, offs, coef, n, nt):  # pragma: no cover - compiled
         d[i] += acc_d
         radius[i] += s
     return _disc_ends(d, radius)
+
+
+# -- Lanczos products ---------------------------------------------------------------------------
+# One Lanczos step on M = I + h L (or on the symmetric part, I + h (L + L^T)/2) with the vectors kept
+# unnormalised, v_j = p / c: the product writes g = M v_j - b_{j-1} v_{j-1} over v_{j-1}'s storage q
+# (coefficients inv_c = 1/c_j and bc = b_{j-1}/c_{j-1}) and returns the sums p . g and q_old . g; the
+# orthogonalisation q <- g - (a/c_j) p then returns |q|^2 = b_j^2, q being p_{j+1} with c_{j+1} = b_j.
+# Two passes over the vectors a step, besides the operator: the cost of about one Euler step.
+#: rows a partial sum of the CSR and orthogonalisation passes (fixed: the sums do not depend on
+#: the number of threads)
+LANCZOS_CHUNK = 2048
+#: the Lanczos passes may also reassociate sums: their dot products are then vectorised, not a
+#: chain of dependent adds (a pass over 25 000 rows: 38 -> 8 us), and their values, the
+#: estimate's, are those of one fixed order on the machine (still not of the thread count)
+_LANCZOS_FLAGS = {"contract", "reassoc"}
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
+def csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc):  # pragma: no cover - compiled
+    """``q <- (p + h L p) inv_c - bc q`` (``L`` in CSR); returns ``(p . q_new, q_old . q_new)``."""
+    n = indptr.size - 1
+    nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
+    part = np.zeros((nch, 2))
+    for ch in prange(nch):
+        d1 = d2 = 0.0
+        for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
+            acc = 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                acc += data[k] * p[indices[k]]
+            old = q[i]
+            new = (p[i] + h * acc) * inv_c - bc * old
+            q[i] = new
+            d1 += p[i] * new
+            d2 += old * new
+        part[ch, 0], part[ch, 1] = d1, d2
+    d1 = d2 = 0.0
+    for ch in range(nch):
+        d1 += part[ch, 0]
+        d2 += part[ch, 1]
+    return d1, d2
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
+def csr_lanczos_symmetric_part(indptr, indices, data, h, p, q, inv_c, bc, f, t):  # pragma: no cover - compiled
+    """:func:`csr_lanczos` on ``(L + L^T)/2``: each of the ``len(t)`` shares of rows puts its rows of
+    ``L p`` into ``f`` and scatters its part of ``L^T p`` into its own row of ``t``; then the
+    combination ``q <- (p + h (f + sum t)/2) inv_c - bc q``."""
+    n = indptr.size - 1
+    shares = t.shape[0]
+    for g in prange(shares):
+        tg = t[g]
+        for i in range(tg.size):
+            tg[i] = 0.0
+        for i in range(g * n // shares, (g + 1) * n // shares):
+            acc = 0.0
+            pi = p[i]
+            for k in range(indptr[i], indptr[i + 1]):
+                j = indices[k]
+                acc += data[k] * p[j]
+                tg[j] += data[k] * pi
+            f[i] = acc
+    return _combine(p, q, f, t, 0.5 * h, inv_c, bc, 0, n)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
+def _combine(p, q, f, t, hh, inv_c, bc, lo, hi):  # pragma: no cover - compiled
+    """``q <- (p + hh (f + sum_g t[g])) inv_c - bc q`` on ``lo:hi``; returns ``(p . q_new, q_old . q_new)``
+    there."""
+    nch = (hi - lo + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
+    part = np.zeros((nch, 2))
+    for ch in prange(nch):
+        i0 = lo + ch * LANCZOS_CHUNK
+        i1 = min(hi, i0 + LANCZOS_CHUNK)
+        ps, qs, fs = p[i0:i1], q[i0:i1], f[i0:i1]  # (views: no index wraparound tests, vectorised)
+        for g in range(t.shape[0]):
+            tg = t[g, i0:i1]
+            for i in range(i1 - i0):
+                fs[i] += tg[i]
+        d1 = d2 = 0.0
+        for i in range(i1 - i0):
+            old = qs[i]
+            new = (ps[i] + hh * fs[i]) * inv_c - bc * old
+            qs[i] = new
+            d1 += ps[i] * new
+            d2 += old * new
+        part[ch, 0], part[ch, 1] = d1, d2
+    d1 = d2 = 0.0
+    for ch in range(nch):
+        d1 += part[ch, 0]
+        d2 += part[ch, 1]
+    return d1, d2
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS, boundscheck=False)
+def segment_lanczos(seg, groups, offs, coef, pad, h, p, q, inv_c, bc, tile, acc_size):  # pragma: no cover - compiled
+    """:func:`csr_lanczos` with ``L`` as row segments (padded vectors, see :func:`segment_euler`): the
+    rows of each thread group in one pass, its partial sums added in the groups' order."""
+    ng = groups.size - 1
+    part = np.zeros((ng, 2))
+    for g in prange(ng):
+        acc = np.empty(acc_size)
+        d1 = d2 = 0.0
+        for s in range(groups[g], groups[g + 1]):
+            r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
+            step = tile if rs == 0 else m
+            for t0 in range(0, m, step):
+                mt = min(step, m - t0)
+                base = pad + r0 + t0
+                _tile(acc, mt, p, base, offs, coef, k0, k1, c0, rs, t0)
+                pb, qb = p[base:base + mt], q[base:base + mt]
+                for r in range(mt):
+                    old = qb[r]
+                    new = (pb[r] + h * acc[r]) * inv_c - bc * old
+                    qb[r] = new
+                    d1 += pb[r] * new
+                    d2 += old * new
+        part[g, 0], part[g, 1] = d1, d2
+    d1 = d2 = 0.0
+    for g in range(ng):
+        d1 += part[g, 0]
+        d2 += part[g, 1]
+    return d1, d2
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS, boundscheck=False)
+def segment_lanczos_symmetric_part(seg, groups, offs, coef, pad, n, h, p, q, inv_c, bc, tile, acc_size, f,  # pragma: no cover
+                                   t):
+    """:func:`csr_lanczos_symmetric_part` with ``L`` as row segments, a share being a thread group:
+    its rows of ``L p`` into ``f`` and its part of ``L^T p`` into ``t[g]``, each diagonal's weights
+    scattered along it (a contiguous loop; a weight past an end lands in a pad)."""
+    for g in prange(groups.size - 1):
+        tg = t[g]
+        for i in range(tg.size):
+            tg[i] = 0.0
+        acc = np.empty(acc_size)
+        for s in range(groups[g], groups[g + 1]):
+            r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
+            step = tile if rs == 0 else m
+            for t0 in range(0, m, step):
+                mt = min(step, m - t0)
+                base = pad + r0 + t0
+                _tile(acc, mt, p, base, offs, coef, k0, k1, c0, rs, t0)
+                fb, pb = f[base:base + mt], p[base:base + mt]
+                for r in range(mt):
+                    fb[r] = acc[r]
+                for k in range(k0, k1):
+                    tb = tg[base + offs[k]:base + offs[k] + mt]
+                    if rs == 0:
+                        w = coef[c0 + k - k0]
+                        for r in range(mt):
+                            tb[r] += w * pb[r]
+                    else:
+                        ws = coef[c0 + (k - k0) * rs + t0:]
+                        for r in range(mt):
+                            tb[r] += ws[r] * pb[r]
+    return _combine(p, q, f, t, 0.5 * h, inv_c, bc, pad, pad + n)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
+def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
+    """``q <- q - a_c p`` on ``lo:hi``; returns ``|q|^2`` there."""
+    nch = (hi - lo + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
+    part = np.zeros(nch)
+    for ch in prange(nch):
+        i0 = lo + ch * LANCZOS_CHUNK
+        i1 = min(hi, i0 + LANCZOS_CHUNK)
+        qs, ps = q[i0:i1], p[i0:i1]
+        ss = 0.0
+        for i in range(i1 - i0):
+            x = qs[i] - a_c * ps[i]
+            qs[i] = x
+            ss += x * x
+        part[ch] = ss
+    ss = 0.0
+    for ch in range(nch):
+        ss += part[ch]
+    return ss
+
+
+class KernelLanczos:
+    """Lanczos steps on ``M = I + h L`` (``symmetric_part``: on ``I + h (L + L^T)/2``) by the compiled
+    operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`step` returns the
+    step's ``(alpha, beta, v_{j-1} . (M v_j - b_{j-1} v_{j-1}))``; the last is zero to round-off when
+    ``M`` is symmetric (``v_{j-1}^T M v_j = beta_{j-1}``), the test of symmetry at the second step.
+
+    Each step is the product pass and one orthogonalisation pass, with the thread count the
+    operator's steps run with; a product by the symmetric part adds ``L^T p``, scattered by each
+    share of rows into a vector of its own, and one pass that adds them.
+    """
+
+    def __init__(self, op: CompiledEuler, h: float, symmetric_part: bool = False, seed: int = 0) -> None:
+        self.op, self.h, self.symmetric_part = op, float(h), bool(symmetric_part)
+        size = op.n if op.format == "csr" else op.size
+        self.lo = 0 if op.format == "csr" else op.pad
+        self.hi = self.lo + op.n
+        self.p, self.q = np.zeros(size), np.zeros(size)
+        v = np.random.default_rng(seed).random(op.n)  # uniform: a third of a normal sample's cost, as good a start
+        v -= 0.5
+        self.p[self.lo:self.hi] = v
+        self.c, self.c_prev, self.b = math.sqrt(float(np.add.reduce(v * v))), 1.0, 0.0
+        if self.symmetric_part:  # L p, and L^T p in parts, one a share of rows (thread group)
+            self.f = np.zeros(size)
+            self.t = np.zeros((2 if op.format == "csr" else op.groups.size - 1, size))
+
+    def step(self) -> tuple[float, float, float]:
+        op, p, q = self.op, self.p, self.q
+        inv_c, bc = 1.0 / self.c, self.b / self.c_prev
+        if op.format == "csr":
+            if self.symmetric_part:
+                d1, d2 = csr_lanczos_symmetric_part(op.indptr, op.indices, op.data, self.h, p, q, inv_c, bc,
+                                                    self.f, self.t)
+            else:
+                d1, d2 = csr_lanczos(op.indptr, op.indices, op.data, self.h, p, q, inv_c, bc)
+        elif self.symmetric_part:
+            d1, d2 = segment_lanczos_symmetric_part(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n, self.h, p, q,
+                                                    inv_c, bc, op.tile, op.acc_size, self.f, self.t)
+        else:
+            d1, d2 = segment_lanczos(op.seg, op.groups, op.offsets, op.coef, op.pad, self.h, p, q, inv_c, bc,
+                                     op.tile, op.acc_size)
+        a = d1 * inv_c
+        orth = d2 / self.c_prev
+        b = math.sqrt(lanczos_orthogonalise(q, p, a * inv_c, self.lo, self.hi))
+        self.p, self.q = q, p  # p_{j+1} (norm b) and p_j
+        self.c_prev, self.c, self.b = self.c, b, b
+        return a, b, orth
+
+
+@functools.cache
+def warm_lanczos() -> None:
+    """Compile (or load from the cache), once a process, the Lanczos kernels of both layouts, by a step of each kind on
+    tiny operators of the same argument types (a 1D Laplacian as row segments and as CSR)."""
+    n = 40
+    L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
+    for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0)):
+        for symmetric_part in (False, True):
+            KernelLanczos(op, 0.25, symmetric_part).step()
 
 
 class CompiledEuler:

@@ -356,10 +356,11 @@ class ParticleSolver(Solver):
             with self.jit():  # compiling, or loading the cached machine code
                 stepper.warm()
         if p["time_integrator"] in EXPLICIT:
-            with self.jit():  # the Lanczos update's machine code (numba's disk cache)
-                warm_stability()
+            dt = self._step()
+            with self.jit():  # the Lanczos machine code (numba's disk cache); with a step given, the
+                warm_stability(compiled=dt is None)  # kernels' steps only where the bound does not suffice
             # the stable step (or the check of the step given), in set-up; its own time is the counter stability_s
-            stability_estimate(self.system, self._step(), p["time_integrator"])
+            stability_estimate(self.system, dt, p["time_integrator"])
 
     def _quality(self) -> dict[str, float]:
         """``min_spacing_over_h`` and ``fill_distance_over_h`` of the particle set (on a regular
