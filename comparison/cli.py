@@ -359,6 +359,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .harness import run_study
     from .jobs import make_jobs
     from .registry import get_problem, get_solver
+    from .store import Store
 
     if args.problem is None:  # `run -n 5 7 plate`: the resolutions took the problem's name
         from .registry import list_problems
@@ -382,14 +383,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     root = _mpi_rank() == 0
     if root:
         _make_dir(out)
-    with _interruptible(out / "results.sqlite"):
-        study = run_study([problem], solvers, resolutions, params, executor=args.executor,
-                          store=out / "results.sqlite" if root else None, scheduler=args.scheduler,
-                          workers=args.workers, timeout=timeout, progress=not args.no_progress, force=args.force,
-                          repeats=_repeats(args))
-    if not root:
-        return 0
-    report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
+    # the store opened here and closed when the report is written (as run-all does): a connection left to the
+    # garbage collector checkpoints its WAL into the file whenever it is collected, long after this command
+    with contextlib.ExitStack() as stack, _interruptible(out / "results.sqlite"):
+        store = stack.enter_context(Store(out / "results.sqlite")) if root else None
+        study = run_study([problem], solvers, resolutions, params, executor=args.executor, store=store,
+                          scheduler=args.scheduler, workers=args.workers, timeout=timeout,
+                          progress=not args.no_progress, force=args.force, repeats=_repeats(args))
+        if not root:
+            return 0
+        report = _write(out, study, f"heatbench run {args.problem}", order=[args.problem])
     _print_summary(study, report)
     return 0
 

@@ -4,6 +4,7 @@ whose runs all fail, a corrupt store. Each asserts what happens to the other run
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import resource
 import shutil
@@ -279,6 +280,7 @@ def test_a_damaged_store_is_one_clear_error_naming_it(damage, tmp_path, capsys):
         f.unlink()
     db = out / "results.sqlite"
     damage(db)
+    gc.collect()  # a connection the first command left open would now checkpoint its WAL over the damage
     for cmd in (args, ["report", str(out)]):
         assert main(cmd) == 2
         err = capsys.readouterr().err
