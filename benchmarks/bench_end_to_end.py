@@ -54,6 +54,11 @@ import history  # noqa: E402
 FIGURES: dict[str, float] = {}
 #: run 10^6 particles in 3D whatever the extrapolation says (``--million``)
 MILLION = "--million" in sys.argv
+#: the plate's sizes (particles a side) of the growth lines of sections 1 and 3: a step's state
+#: and operator beyond the L2 caches (2 x 1 MiB) at all of them, so that neither the per-call costs
+#: (a parallel region's launch, a few us) nor cache residency of the smallest size bend the line
+GROWTH_SIZES = (321, 641, 1001)
+GROWTH_WHY = "linear; 321-1001 a side, beyond L2"
 
 
 
@@ -72,7 +77,7 @@ def stability() -> None:
 
     print("\n1. stability check against 20 explicit steps, plate: a given dt (Gershgorin bound first) and dt unset "
           "(Lanczos bound of the dominant eigenvalue)")
-    cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321)]
+    cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321, 641, 1001)]
     cases += [(name, 161, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
     grow: dict[str, tuple[list[int], list[float]]] = {}
     for name, N, params in cases:
@@ -84,7 +89,7 @@ def stability() -> None:
         stepper = E.stepper(u)
         stepper.advance(c, 1e-12, 40)  # the thread chooser times both counts
         est = check = steps20 = np.inf
-        for _ in range(3):  # alternately, so that all see the same load
+        for _ in range(5):  # alternately, so that all see the same load (best of 5: a large n's first calls fault pages in)
             system.stability = None
             est = min(est, history.best_time(functools.partial(stability_estimate, system), 1))
             found = system.stability
@@ -104,13 +109,14 @@ def stability() -> None:
         FIGURES[f"stability_over_20_steps[{key}]"] = ratio
         FIGURES[f"stability_check_s[{key}]"] = check
         FIGURES[f"stability_check_over_20_steps[{key}]"] = ratio_check
-        if not params:
+        if not params and N in GROWTH_SIZES:
             sizes, values = grow.setdefault(name, ([], []))
             sizes.append(E.n)
             values.append(est)
+        del solver, system, E, stepper
         gc.collect()
     for name, (sizes, values) in grow.items():
-        p, _ = history.growth_line(f"stability time, {name}", sizes, values)
+        p, _ = history.growth_line(f"stability time, {name}", sizes, values, why=GROWTH_WHY)
         FIGURES[f"stability_growth[{name}]"] = p
 
 
@@ -169,7 +175,7 @@ def steps_vs_plain() -> None:
     print("\n3. explicit Euler step beside a plain scipy loop u = u + dt * (L @ u + c), plate fo-ssph, h = 1.1 dx")
     sizes, per = [], {"numba": [], "scipy": [], "plain": []}
     stored = {"numba": [], "scipy": []}
-    for N in (81, 161, 321):
+    for N in sorted({81, 161, 321, *GROWTH_SIZES}):
         solver = _plate_solver("fo-ssph", N)
         L, c = solver.system.L, solver.system.c(0.0)
         n, dt = L.shape[0], 1e-9
@@ -199,20 +205,22 @@ def steps_vs_plain() -> None:
             best["numba"] = min(best["numba"], history.best_time(functools.partial(stepper.advance, c, dt, k), 1) / k)
             best["scipy"] = min(best["scipy"], history.best_time(fused, 1) / k)
             best["plain"] = min(best["plain"], history.best_time(plain, 1) / k)
-        sizes.append(n)
-        for key in per:
-            per[key].append(best[key])
-        stored["numba"].append(E.bytes_moved)
-        stored["scipy"].append(F.bytes_moved if hasattr(F, "bytes_moved") else L.data.nbytes + L.indices.nbytes)
+        if N in GROWTH_SIZES:
+            sizes.append(n)
+            for key in per:
+                per[key].append(best[key])
+            stored["numba"].append(E.bytes_moved)
+            stored["scipy"].append(F.bytes_moved if hasattr(F, "bytes_moved") else L.data.nbytes + L.indices.nbytes)
         print(f"   {N}x{N} n={n:7d} nnz={L.nnz:9d}: numba ({E.format}) {best['numba'] * 1e3:8.4f} ms, "
               f"scipy fused ({F.format}) {best['scipy'] * 1e3:8.4f} ms, plain scipy loop {best['plain'] * 1e3:8.4f} ms "
               f"-> plain / numba {best['plain'] / best['numba']:6.1f}, plain / scipy {best['plain'] / best['scipy']:5.2f}")
         FIGURES[f"step_s[numba,{N}]"] = best["numba"]
         FIGURES[f"step_s[scipy,{N}]"] = best["scipy"]
         FIGURES[f"step_s[plain,{N}]"] = best["plain"]
+        del solver, L, c, E, stepper, F, state, b, fused, plain
         gc.collect()
     for key, values in per.items():
-        FIGURES[f"step_growth[{key}]"] = history.growth_line(f"step time, {key}", sizes, values)[0]
+        FIGURES[f"step_growth[{key}]"] = history.growth_line(f"step time, {key}", sizes, values, why=GROWTH_WHY)[0]
     FIGURES["step_memory_growth[numba]"] = history.growth_line(
         "step memory (operator as stored), numba", sizes, stored["numba"], at_most=1.0 + history.EXPONENT_TOLERANCE,
         why="stencil: the boundary rows and four vectors")[0]
@@ -303,7 +311,9 @@ def efg_setup(limit_s: float = 60.0) -> None:
     print(f"   largest run: {largest['n']} nodes in {largest['setup_s']:.1f} s (issue: 1e5 nodes in <= 60 s: {reached})")
     n = [r["n"] for r in rows]
     FIGURES["efg_setup_time_growth"] = history.growth_line("EFG set-up time", n, [r["setup_s"] for r in rows])[0]
-    FIGURES["efg_setup_memory_growth"] = history.growth_line("EFG set-up memory", n, [r["peak_mib"] for r in rows])[0]
+    FIGURES["efg_setup_memory_growth"] = history.growth_line(
+        "EFG set-up memory", n, [r["peak_mib"] for r in rows], at_most=1.0 + history.EXPONENT_TOLERANCE,
+        why="batches of 65 536 Gauss points + matrices")[0]
     FIGURES["efg_setup_largest_nodes"] = largest["n"]
     FIGURES["efg_setup_largest_s"] = largest["setup_s"]
 

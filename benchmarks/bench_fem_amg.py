@@ -9,15 +9,19 @@ GAMG; relative residual 1e-8, started from the previous step). Each size in a fr
 1. set-up (mesh, forms, assembly, KSP set-up with the AMG hierarchy), the per-step time (the
    mat-vec ``M T``, the boundary values, the solve) against the bare ``KSP.solve`` of the same
    right-hand side from the same start (alternating chunks; target: step / bare <= 2), CG
-   iterations, peak memory; growth of set-up, step and memory against the unknowns (linear:
-   AMG's V-cycles cost O(n), the iterations stay bounded), all extrapolated to 10^6 unknowns;
+   iterations, peak memory; growth of set-up, step per CG iteration and memory against the
+   unknowns (linear: AMG's V-cycles cost O(n)), with the step's own growth beside them, which
+   adds the iterations' (GAMG: 7 at 32^3, 8 from 48^3), all extrapolated to 10^6 unknowns;
+   from 40^3 cells (6.9e4 unknowns) up, so that the matrix and its hierarchy are beyond the
+   32 MiB L3 at every size (a CG iteration cost 79 ns an unknown at 24^3 and 32^3, 102-127 ns
+   from 40^3 on, flat from there: 121, 120, 119 at 40, 48, 56);
 2. ``--mpi-size`` (64^3 cells, 2.7e5 unknowns: a size where a process's share of the work
    outweighs the halo exchanges) under ``mpiexec -n 2`` (``.venv/bin/mpiexec`` if present)
    against one process on the same problem: the step's speed-up (target >= 1.6 on 2 cores; a
    machine shared with other jobs gives less; at 40^3, 6.9e4 unknowns, the exchanges and the
    coarse AMG levels take a larger part).
 
-``python benchmarks/bench_fem_amg.py [--sizes 16,24,32,40] [--mpi-size 64] [--petsc "pc_type=gamg ..."]``.
+``python benchmarks/bench_fem_amg.py [--sizes 40,48,56,64] [--mpi-size 64] [--petsc "pc_type=gamg ..."]``.
 """
 
 from __future__ import annotations
@@ -126,7 +130,7 @@ def _run(N: int, petsc: str | None, processes: int = 1) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="16,24,32,40")
+    parser.add_argument("--sizes", default="40,48,56,64")
     parser.add_argument("--petsc", default=None, help="PETSc options over the defaults, e.g. 'pc_type=gamg'")
     parser.add_argument("--mpi-size", type=int, default=64, help="cells per edge of the mpiexec -n 2 comparison")
     parser.add_argument("--point", type=int, default=None, help=argparse.SUPPRESS)
@@ -154,10 +158,16 @@ def main() -> None:
         figures[f"step_over_bare[{N}]"] = ratio
         figures[f"step_s[{N}]"] = r["step_s"]
     n = [r["dofs"] for r in rows]
-    for key, label in (("setup_s", "set-up time"), ("step_s", "step time"), ("peak_mib", "peak memory")):
+    for r in rows:
+        r["step_per_iteration_s"] = r["step_s"] / r["iterations"]
+    its = ", ".join(f"{r['iterations']:.1f}" for r in rows)
+    for key, label, reference, why in (
+            ("setup_s", "set-up time", False, "AMG: O(n) set-up"),
+            ("step_per_iteration_s", "step time per CG iteration", False, "AMG: O(n) per V-cycle"),
+            ("step_s", "step time", False, f"O(n) with bounded iterations: {its}"),
+            ("peak_mib", "peak memory", False, "AMG: O(n) hierarchy")):
         values = [r[key] for r in rows]
-        figures[f"growth[{key}]"] = history.growth_line(f"3D AMG {label}", n, values,
-                                                        why="AMG: O(n) per V-cycle, bounded iterations")[0]
+        figures[f"growth[{key}]"] = history.growth_line(f"3D AMG {label}", n, values, why=why, reference=reference)[0]
         figures[f"extrapolated_1e6[{key}]"] = history.extrapolate(n, values, 1e6)
     print(f"   extrapolated to 1e6 unknowns: set-up {figures['extrapolated_1e6[setup_s]']:.1f} s, step "
           f"{figures['extrapolated_1e6[step_s]']:.2f} s, peak {figures['extrapolated_1e6[peak_mib]'] / 1024:.2f} GiB")

@@ -13,7 +13,20 @@ t = 0.5 (5 000 steps). Prints
 
 The whole-run timing is the best of ``--repeat`` runs (the machine is shared). Prints only.
 
-    .venv/bin/python benchmarks/bench_fem_dolfinx.py [--resolution 81] [--dt 1e-4] [--t-end 0.5]
+Then the growth against the unknowns (issue 15), each size in a fresh process: the set-up time
+(mesh, spaces, forms and matrices after the JIT; the LU factorisation is not in it but in the
+first step), the peak memory of set-up and steps (the LU factors dominate it) and the step time
+(one ``linear_step`` of the factorised system: a product, a lifting and the two triangular
+solves), at 161, 241 and 321 nodes a side (2.6e4 to 1.0e5 unknowns; ``--growth``). Targets: set-up
+linear; memory and step those of a 2D sparse LU with PETSc's nested-dissection ordering, fill
+and solve O(n log n) (the exponent of n ln n over the sizes, 1.09). The sizes start at 161
+because below it the set-up has a fixed part of about 1.6 ms (UFL forms, basix elements, the
+function space: 1.8 ms at 11 x 11) that is a third of 41 x 41's 4.9 ms, and a step's factors
+fit in the caches: over 41, 81, 161 set-up grew with exponent 0.86; over 161..321 (December
+2026, two runs) set-up 1.03-1.06, memory 1.08-1.09, step 1.10-1.14. 321 x 321 stays below ``DIRECT_LIMIT`` (1e5 unknowns
+per process is where ``linear_solver="auto"`` would switch to CG + AMG; the bench asks for LU).
+
+    .venv/bin/python benchmarks/bench_fem_dolfinx.py [--resolution 81] [--dt 1e-4] [--t-end 0.5] [--growth 161,241,321]
 """
 
 from __future__ import annotations
@@ -47,7 +60,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--chunks", type=int, default=20)
     parser.add_argument("--lu-package", default="auto")
-    parser.add_argument("--growth", default="41,81,161", help="resolutions of the growth section")
+    parser.add_argument("--growth", default="161,241,321", help="resolutions of the growth section")
     parser.add_argument("--growth-point", type=int, default=None, help=argparse.SUPPRESS)  # one size, in a fresh process
     args = parser.parse_args()
 
@@ -158,13 +171,15 @@ def growth(args: argparse.Namespace, resolutions: tuple[int, ...]) -> dict[str, 
         print(f"  {r['N']:4d}x{r['N']:<4d} dofs {r['dofs']:7d}: set-up {r['setup_s']:.3f} s, peak memory "
               f"+{r['peak_mib']:.1f} MiB, step {r['step_s'] * 1e3:.3f} ms")
     dofs = [r["dofs"] for r in rows]
-    why = "a 2D direct solve: fill and solve ~ n log n"
+    nlogn = round(history.n_log_n_exponent(dofs), 2)
     return {
-        "setup_growth": history.growth_line("fem-dolfinx set-up time", dofs, [r["setup_s"] for r in rows])[0],
+        "setup_growth": history.growth_line("fem-dolfinx set-up time", dofs, [r["setup_s"] for r in rows],
+                                            why="linear: assembly, no factorisation")[0],
         "setup_memory_growth": history.growth_line("fem-dolfinx set-up + steps peak memory", dofs,
-                                                   [r["peak_mib"] for r in rows])[0],
-        "step_growth": history.growth_line("fem-dolfinx step time", dofs, [r["step_s"] for r in rows], target=1.1,
-                                           tolerance=0.2, why=why)[0],
+                                                   [r["peak_mib"] for r in rows], target=nlogn,
+                                                   why="n log n: the LU factors, nested dissection in 2D")[0],
+        "step_growth": history.growth_line("fem-dolfinx step time", dofs, [r["step_s"] for r in rows], target=nlogn,
+                                           why="n log n: 2D LU solve, nested dissection")[0],
     }
 
 

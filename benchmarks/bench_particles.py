@@ -1,22 +1,38 @@
 """Speed and memory of the particle methods (run by ``make bench``; prints, never asserts).
 
 1. Assembly of the 2D FO-SSPH operator (particles, neighbours, corrected gradient, split
-   Laplacian) for 1e4, 1e5 and 1e6 particles, each in a fresh process so that its peak
-   memory (``ru_maxrss``) is its own; the ratios of successive times show the scaling
-   (10 is linear in N).
-2. One explicit Euler step at 81 x 81 and 1001 x 1001, for both backends (``scipy``: the
-   fused ``u <- (I + dt L) u + dt c``, one call per step; ``numba``: the compiled kernel of
-   :mod:`methods.particles.kernels_numba`, all steps in one call) against the
-   memory-traffic bound of its operator: the bytes a step with ``L`` as assembled moves
-   (scipy CSR and four vectors) over the triad bandwidth (BLAS ``daxpy``, 2 threads, 24
-   bytes per element, arrays far beyond the caches) measured in this run, alternately with
-   the kernel. Beside it, two stricter ratios: the same bytes over a triad at their own
-   working set (cache-resident at 81 x 81), and the bytes each backend stores its operator
-   in ("own") over a triad at theirs, which shows how close a kernel is to its own
-   traffic: the numba kernel stores each run of equal lattice rows once, so at 1001 x 1001
-   it moves 36 MB instead of 526 MB and is bound by its arithmetic (41 multiply-adds per
-   row), not by memory. **2b** does the same in 3D: the sph and fo-ssph operators of ``cube-3d`` at
-   40^3 and 64^3 particles (issue 15: a 3D step within 1.5x the bound, as in 2D).
+   Laplacian) for 1e5, 3.2e5 and 1e6 particles (``ASSEMBLY_SIZES``), each in a fresh process so
+   that its peak memory (``ru_maxrss``) is its own; the ratios of successive times show the
+   scaling (3.2 is linear in N), and the growth lines fit time and memory (target linear: cell
+   lists and loops over the pairs, nothing sorted). The sizes start at 1e5 because there the
+   pairs and the operator (about 50 MB) are beyond the 32 MiB L3, as at the larger sizes; at
+   1e4 they fit in it and the gradient took 0.7 us a particle against 1.3-1.5 from 1e5 on,
+   which bent the time's exponent over 1e4..1e6 to 1.16 (December 2026: 1.05 over 1e5..1e6,
+   memory 1.00).
+2. One explicit Euler step at 81 x 81, 448 x 448, 632 x 632 and 1001 x 1001, for both backends
+   (``scipy``: the fused ``u <- (I + dt L) u + dt c``, one call per step; ``numba``: the
+   compiled kernel of :mod:`methods.particles.kernels_numba`, all steps in one call) and the
+   plain loop ``u + dt (L u + c)``, against the memory-traffic bound of its operator: the bytes
+   a step with ``L`` as assembled moves (scipy CSR and four vectors) over the triad bandwidth
+   (BLAS ``daxpy``, 2 threads, 24 bytes per element, arrays far beyond the caches) measured in
+   this run, alternately with the kernel. Beside it, two stricter ratios: the same bytes over a
+   triad at their own working set (cache-resident at 81 x 81), and the bytes each backend
+   stores its operator in ("own") over a triad at theirs, which shows how close a kernel is to
+   its own traffic: the numba kernel stores each run of equal lattice rows once, so at 1001 x
+   1001 it moves 36 MB instead of 526 MB (and does 41 multiply-adds a row). The growth lines
+   fit 448, 632 and 1001 (``STEP_GROWTH``): there L as CSR (104 to 526 MB) and scipy's DIA
+   blocks (71 to 359 MB) are beyond the L3 at every size, so the scipy steps are memory bound
+   throughout (target linear). 81 x 81 (3.2 MB, in the L3 and half in the L2s) is beside them,
+   not in the fit: with it (81, 317, 1001; at 317 scipy's DIA blocks, 33 MB, are the L3's size)
+   the plain and fused steps grew with exponents 1.18 and 1.195, from the caches to memory, not
+   from the work; over 448..1001 (December 2026, with a second process running) plain 0.91-0.99
+   and fused 0.87-0.88, 1.03 and 1.03 in a quieter run. The numba kernel's own bytes and
+   vectors (14, 28 and 68 MB) cross the L3 between 632 and 1001, so its line over these sizes
+   still mixes regimes (its memory-bound range starts near 1e6 rows: three sizes there would
+   cost minutes), and it is the most disturbed by a second process on this 2-core machine (its
+   thread count is chosen by timing): 0.71 and 1.23 in two runs. **2b** does the same in 3D:
+   the sph and fo-ssph operators of ``cube-3d`` at 40^3 and 64^3 particles (issue 15: a 3D step
+   within 1.5x the bound, as in 2D).
 3. The plate, 81 x 81, h = 1.1 dx, dt = 1e-5, to t = 0.5 (50 000 steps): ``fo-ssph``'s
    solve with each backend against a plain scipy loop ``T = T + dt * (L @ T + c)`` on the
    same operator (``+ c``: the plate's Dirichlet values, so that the loop gives the same
@@ -55,6 +71,12 @@ import history  # noqa: E402
 
 FIGURES: dict[str, float] = {}
 
+#: particles a side of section 1: 1e5, 3.2e5 and 1e6, all with pairs and operator beyond the 32 MiB L3
+#: (at 1e4 they fit in it and the gradient took 0.7 us a particle against 1.5 from 1e5 on)
+ASSEMBLY_SIZES = (317, 562, 1001)
+#: section 2's sizes and steps per timed block; the growth lines use STEP_GROWTH (81: cache-resident, beside them)
+STEP_SIZES = ((81, 200), (448, 10), (632, 5), (1001, 2))
+STEP_GROWTH = (448, 632, 1001)
 PAPER_TABLE3_81 = 3.812  # s, FO-SSPH, 81 x 81 (Table 3 of [J11])
 TABLE2 = {0.05: 80.69, 0.1: 154.93, 0.5: 199.96}
 
@@ -94,12 +116,18 @@ def assemble(N: int) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=3)
+def _triad_arrays(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The two arrays of a triad of ``n`` elements, made once per size (drawing 2 x 2^25 random
+    numbers for every triad took more time than the triads: 14 of a 40 s ``step_cost``)."""
+    return np.random.default_rng(0).random(n), np.random.default_rng(1).random(n)
+
+
 def triad_bandwidth(n: int, repeats: int = 7) -> float:
     """Bytes per second of ``y <- a x + y`` (BLAS daxpy: read x, read y, write y)."""
     from scipy.linalg.blas import daxpy
 
-    x = np.random.default_rng(0).random(n)
-    y = np.random.default_rng(1).random(n)
+    x, y = _triad_arrays(n)
     inner = max(1, int(2e7 // n))
     best = np.inf
     for _ in range(repeats):
@@ -178,17 +206,23 @@ def step_cost(N: int, steps: int, repeats: int = 5, make: Any = None) -> dict:
     scipy_steps()
     operator_bytes = csr_bytes(L)
     out = {"N": N, "n": L.shape[0], "nnz": int(L.nnz), "steps": steps, "csr_bytes": operator_bytes}
+    bw_drams: list[float] = []
     for name, run, op in (("scipy", scipy_steps, F), ("numba", numba_steps, E)):
-        best, bw_csr, bw_own = np.inf, 0.0, 0.0
+        best, bw_csr, bw_own, over = np.inf, 0.0, 0.0, []
         for _ in range(repeats):  # alternate kernel and triads so that all see the same load
-            best = min(best, history.best_time(run, 3) / steps)
+            t = history.best_time(run, 3) / steps
+            best = min(best, t)
             bw_csr = max(bw_csr, triad_bandwidth(max(1000, operator_bytes // 24), repeats=3))
             bw_own = max(bw_own, triad_bandwidth(max(1000, op.bytes_moved // 24), repeats=3))
+            bw_drams.append(triad_bandwidth(1 << 25, repeats=3))
+            over.append(t * bw_drams[-1] / operator_bytes)  # the round's step over the round's bound
         out[name] = {"format": op.format, "bytes": op.bytes_moved, "step_s": best,
                      "bw_csr_GBs": bw_csr / 1e9, "bound_csr_s": operator_bytes / bw_csr,
-                     "bw_own_GBs": bw_own / 1e9, "bound_own_s": op.bytes_moved / bw_own}
+                     "bw_own_GBs": bw_own / 1e9, "bound_own_s": op.bytes_moved / bw_own,
+                     "over_dram": float(np.median(over))}
     out["plain_step_s"] = history.best_time(plain_steps, repeats) / max(1, steps // 2)
-    bw_dram = max(triad_bandwidth(1 << 25, repeats=3) for _ in range(repeats))
+    bw_dram = float(np.median(bw_drams))  # the bound printed: at the rounds' median bandwidth
+    out["bw_dram_range_GBs"] = (min(bw_drams) / 1e9, max(bw_drams) / 1e9)
     out["bw_dram_GBs"] = bw_dram / 1e9
     out["bound_dram_s"] = operator_bytes / bw_dram
     out["threads"] = dict(E.threads.per_step)
@@ -250,7 +284,7 @@ def main() -> None:
 def assembly() -> None:
     print("\n1. 2D FO-SSPH operator assembly (particles + neighbours + corrected gradient + L = sum G P G)")
     rows = []
-    for N in (101, 317, 1001):
+    for N in ASSEMBLY_SIZES:
         res = subprocess.run([sys.executable, __file__, "--assemble", str(N)], capture_output=True, text=True, check=True)
         rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
     head = ("particles", "pairs", "nnz(L)", "neigh s", "grad s", "L s", "total s", "cpu s", "peak GiB", "ratio")
@@ -261,11 +295,14 @@ def assembly() -> None:
         print(f"{r['n']:>10d} {r['pairs']:>10d} {r['nnz']:>10d} {r['neighbours_s']:8.2f} {r['gradient_s']:8.2f} "
               f"{r['laplacian_s']:8.2f} {r['total_s']:8.2f} {r['cpu_s']:8.2f} {r['peak_gib']:9.2f} {ratio}")
         prev = r["total_s"]
-    print("   (ratio: time over the previous row's, for 10x the particles; 10 = linear. Target: 1e6 in <= 10 s, <= 4 GiB)")
+    print("   (ratio: time over the previous row's, for 3.2x the particles; 3.2 = linear. Target: 1e6 in <= 10 s, <= 4 GiB;"
+          " all sizes' pairs and operator beyond the 32 MiB L3)")
     n = [r["n"] for r in rows]
-    FIGURES["assembly2d_time_growth"] = history.growth_line("2D assembly time", n, [r["total_s"] for r in rows])[0]
+    why = "linear: cell lists and pair loops, no sort"
+    FIGURES["assembly2d_time_growth"] = history.growth_line("2D assembly time", n, [r["total_s"] for r in rows],
+                                                            why=why)[0]
     FIGURES["assembly2d_memory_growth"] = history.growth_line("2D assembly peak memory over the start", n,
-                                                              [r["peak_over_start_gib"] for r in rows])[0]
+                                                              [r["peak_over_start_gib"] for r in rows], why=why)[0]
     FIGURES["assembly2d_1e6_s"] = rows[-1]["total_s"]
     FIGURES["assembly2d_1e6_peak_gib"] = rows[-1]["peak_gib"]
 
@@ -276,31 +313,47 @@ def step_costs() -> None:
     print("   over the triad bandwidth (BLAS daxpy, 2 threads, 24 bytes per element, arrays far beyond the caches);")
     print("   beside it the same bytes over a triad at their own working set (cache-resident at 81 x 81), and the")
     print("   bytes the backend stores its operator in ('own'; numba 'stencil': each run of equal lattice rows once)")
-    print("   over a triad at theirs. Kernel and triads timed alternately, best of 15 (5 rounds of 3)")
+    print("   over a triad at theirs. Kernel and triads timed alternately, best of 15 (5 rounds of 3); step/bound is")
+    print("   the median over the rounds of each round's step over the bound from that round's triad (the host's")
+    print("   bandwidth drifts between rounds: 42-89 GB/s at 64^3 in one run)")
     sizes: list[int] = []
     per: dict[str, list[float]] = {"numba": [], "scipy": [], "plain": []}
-    for N, steps in ((81, 200), (317, 20), (1001, 2)):
+    own: list[float] = []
+    for N, steps in STEP_SIZES:
+        wall = time.perf_counter()
         r = step_cost(N, steps)
-        sizes.append(r["n"])
-        per["plain"].append(r["plain_step_s"])
+        wall = time.perf_counter() - wall
+        if N in STEP_GROWTH:
+            sizes.append(r["n"])
+            per["plain"].append(r["plain_step_s"])
+            own.append(r["numba"]["bytes"])
         for name in ("numba", "scipy"):
-            per[name].append(r[name]["step_s"])
+            if N in STEP_GROWTH:
+                per[name].append(r[name]["step_s"])
             FIGURES[f"step_s[{name},{N}]"] = r[name]["step_s"]
-            FIGURES[f"step_over_bound[{name},{N}]"] = r[name]["step_s"] / r["bound_dram_s"]
+            FIGURES[f"step_over_bound[{name},{N}]"] = r[name]["over_dram"]
         FIGURES[f"step_s[plain,{N}]"] = r["plain_step_s"]
         print(f"   {N}x{N}: n={r['n']} nnz={r['nnz']}; L as CSR + vectors {r['csr_bytes'] / 1e6:.2f} MB; "
-              f"triad {r['bw_dram_GBs']:.1f} GB/s: bound {r['bound_dram_s'] * 1e3:.3f} ms; "
-              f"plain scipy step {r['plain_step_s'] * 1e3:.3f} ms")
+              f"triad {r['bw_dram_GBs']:.1f} GB/s ({r['bw_dram_range_GBs'][0]:.0f}-{r['bw_dram_range_GBs'][1]:.0f}): "
+              f"bound {r['bound_dram_s'] * 1e3:.3f} ms; "
+              f"plain scipy step {r['plain_step_s'] * 1e3:.3f} ms ({wall:.0f} s with the set-up)")
         for name in ("scipy", "numba"):
             q = r[name]
             print(f"      {name:5s} ({q['format']:11s}) step {q['step_s'] * 1e3:8.3f} ms, step/bound "
-                  f"{q['step_s'] / r['bound_dram_s']:5.2f} | working-set triad {q['bw_csr_GBs']:6.1f} GB/s: "
+                  f"{q['over_dram']:5.2f} | working-set triad {q['bw_csr_GBs']:6.1f} GB/s: "
                   f"{q['step_s'] / q['bound_csr_s']:5.2f} | own {q['bytes'] / 1e6:7.2f} MB, triad {q['bw_own_GBs']:6.1f} GB/s: "
                   f"{q['step_s'] / q['bound_own_s']:5.2f}")
         th = ", ".join(f"{k} thread(s) {v * 1e3:.3f} ms" for k, v in sorted(r["threads"].items()))
         print(f"      (target: numba step/bound <= 1.5; its last step time per thread count: {th})")
+    print(f"   growth over {' x '.join(str(N) for N in STEP_GROWTH)} squared only: L as CSR (scipy's DIA blocks about as "
+          "large) beyond the L3 at each, so the scipy steps are memory bound at every size")
+    why = {"plain": "linear: memory bound, CSR beyond L3", "scipy": "linear: memory bound, DIA beyond L3",
+           "numba": f"its own {min(own) / 1e6:.0f}-{max(own) / 1e6:.0f} MB + four vectors cross the shared L3 over "
+                    "these sizes, so its best swings with the host's other tenants (448: 0.30-0.61 ms, exponent 0.78-1.35 "
+                    "in two runs); its linear growth is judged in bench_end_to_end.py section 3"}
     for name, values in per.items():
-        FIGURES[f"step_growth[{name}]"] = history.growth_line(f"step time, {name}", sizes, values)[0]
+        FIGURES[f"step_growth[{name}]"] = history.growth_line(f"step time, {name}", sizes, values, why=why[name],
+                                                              reference=name == "numba")[0]
     step_costs_3d()
 
 
@@ -310,13 +363,14 @@ def step_costs_3d() -> None:
     print("\n2b. explicit Euler step vs the memory-traffic bound in 3D (cube-3d; the same bound and timing as 2)")
     for name in ("sph", "fo-ssph"):
         for N, steps in ((40, 10), (64, 2)):
-            r = step_cost(N, steps, repeats=3, make=functools.partial(cube_operator, name))
+            r = step_cost(N, steps, repeats=5, make=functools.partial(cube_operator, name))
             q = r["numba"]
-            ratio = q["step_s"] / r["bound_dram_s"]
+            ratio = q["over_dram"]
             FIGURES[f"step3d_over_bound[{name},{N}]"] = ratio
             FIGURES[f"step3d_s[{name},{N}]"] = q["step_s"]
             print(f"   {name:7s} {N}^3: n={r['n']} nnz={r['nnz']} ({r['nnz'] / r['n']:.0f} a row); L as CSR + vectors "
-                  f"{r['csr_bytes'] / 1e6:.1f} MB; triad {r['bw_dram_GBs']:.1f} GB/s: bound {r['bound_dram_s'] * 1e3:.2f} ms; "
+                  f"{r['csr_bytes'] / 1e6:.1f} MB; triad {r['bw_dram_GBs']:.1f} GB/s "
+                  f"({r['bw_dram_range_GBs'][0]:.0f}-{r['bw_dram_range_GBs'][1]:.0f}): bound {r['bound_dram_s'] * 1e3:.2f} ms; "
                   f"numba ({q['format']}) {q['step_s'] * 1e3:.2f} ms -> step/bound {ratio:.2f} (target <= 1.5); "
                   f"scipy fused {r['scipy']['step_s'] * 1e3:.2f} ms")
 

@@ -69,6 +69,12 @@ def growth_exponent(sizes: Sequence[float], values: Sequence[float]) -> float:
     return sum((a - mx) * (b - my) for a, b in zip(x, y)) / sxx
 
 
+def n_log_n_exponent(sizes: Sequence[float]) -> float:
+    """The growth exponent (:func:`growth_exponent`) of ``n log n`` itself over ``sizes``: the target
+    of a cost known to grow like ``n log n`` (above 1 by about ``1 / ln n``; 1.10 over 1e4..4e4)."""
+    return growth_exponent(sizes, [n * math.log(n) for n in sizes])
+
+
 def extrapolate(sizes: Sequence[float], values: Sequence[float], n: float) -> float:
     """The fitted power law of :func:`growth_exponent` evaluated at ``n``."""
     p = growth_exponent(sizes, values)
@@ -89,10 +95,15 @@ def verdict(value: float, *, target: float | None = None, tolerance: float = EXP
 
 def growth_line(label: str, sizes: Sequence[float], values: Sequence[float], target: float = 1.0,
                 tolerance: float = EXPONENT_TOLERANCE, why: str = "linear",
-                at_most: float | None = None) -> tuple[float, str]:
+                at_most: float | None = None, reference: bool = False) -> tuple[float, str]:
     """Print ``label: exponent p over n = ... (target t +- tol, why): verdict``; returns ``(p, verdict)``.
-    With ``at_most``, the target is an upper bound instead (a cost known to grow more slowly)."""
+    With ``at_most``, the target is an upper bound instead (a cost known to grow more slowly);
+    ``reference``: a line printed beside a target's for comparison, without a target of its own."""
     p = growth_exponent(sizes, values)
+    if reference:
+        span = f"{min(sizes):.3g}..{max(sizes):.3g}"
+        print(f"   growth {label:46s} exponent {p:5.2f} over n = {span} ({len(sizes)} sizes; {why}): reference")
+        return p, "reference"
     if at_most is None:
         v, goal = verdict(p, target=target, tolerance=tolerance), f"{target:g} +- {tolerance:g}"
     else:

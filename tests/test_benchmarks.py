@@ -54,6 +54,16 @@ def test_verdicts() -> None:
         history.verdict(1.0)
 
 
+def test_growth_lines_judge_targets_and_bounds_and_print_references(capsys: pytest.CaptureFixture) -> None:
+    n = [1e4, 4e4, 1.6e5]
+    assert history.growth_line("quadratic", n, [x**2 for x in n])[1] == "MISSES"  # 2 against 1 +- 0.15
+    assert history.growth_line("sub-linear", n, [x**0.5 for x in n], at_most=1.15)[1] == "meets"  # a bound
+    p, v = history.growth_line("beside", n, [x**2 for x in n], reference=True)
+    assert abs(p - 2.0) < 1e-12 and v == "reference"  # a reference line has no verdict
+    out = capsys.readouterr().out.splitlines()
+    assert out[-1].endswith(": reference") and "target" not in out[-1]
+
+
 def test_history_saves_runs_and_compares_with_the_last(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     t0 = dt.datetime(2026, 1, 1, 12, 0, tzinfo=dt.UTC)
     assert history.last_run("demo", tmp_path) is None
