@@ -9,8 +9,9 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    and ``msph`` on the set jittered by 0.25 at 161 x 161 (fo-ssph and cspm refuse such sets:
    their operators have eigenvalues of positive real part there), best of 3, alternately with
    20 steps of the numba kernel (best of 3).
-   Target: check / 20 steps <= 1 at every size (the estimate with dt unset is printed beside it:
-   a run that takes the limit's step is thousands of steps). Its growth against the unknowns (linear).
+   Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: on a
+   non-symmetric operator in row segments its symmetric part laid out once, then Lanczos steps that
+   cost what Euler steps do). Its growth against the unknowns (at most linear).
 2. **Time-dependent data** against constant data, 81 x 81, 10^4 steps of ``fo-ssph``'s plate
    operator: the same affine part, once constant, once as a function of ``t`` given at many
    times at once (``SemiDiscrete.affine_at``: rows for a whole output interval), once as
@@ -103,7 +104,7 @@ def stability() -> None:
         print(f"   {tag:24s} n={E.n:7d} {E.format:8s} 20 steps {steps20 * 1e3:7.2f} ms; check of a given dt "
               f"{check * 1e3:6.2f} ms ({checked.how}), ratio {ratio_check:5.2f} (target <= 1): "
               f"{history.verdict(ratio_check, at_most=1.0)}; estimate with dt unset {est * 1e3:6.2f} ms ({found.how}, "
-              f"{found.iterations:2d} products), ratio {ratio:5.2f}")
+              f"{found.iterations:2d} products), ratio {ratio:5.2f}: {history.verdict(ratio, at_most=1.0)}")
         key = tag.replace(" ", "_")
         FIGURES[f"stability_s[{key}]"] = est
         FIGURES[f"stability_over_20_steps[{key}]"] = ratio
@@ -116,7 +117,8 @@ def stability() -> None:
         del solver, system, E, stepper
         gc.collect()
     for name, (sizes, values) in grow.items():
-        p, _ = history.growth_line(f"stability time, {name}", sizes, values, why=GROWTH_WHY)
+        p, _ = history.growth_line(f"stability time, {name}", sizes, values, at_most=1.15,
+                                   why="at most linear: fixed costs weigh less as n grows; 321-1001 a side")
         FIGURES[f"stability_growth[{name}]"] = p
 
 

@@ -234,6 +234,93 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
             assert abs(orth) > 1e-6 * (abs(a0) + b0)
 
 
+def _banded(n: int, offsets: list[int], odd_rows: list[int], seed: int) -> sparse.csr_matrix:
+    """A non-symmetric banded Toeplitz operator whose ``odd_rows`` have weights of their own."""
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal(len(offsets))
+    L = sparse.diags([np.full(n - abs(o), x) for o, x in zip(offsets, w)], offsets, format="lil")
+    for i in odd_rows:
+        for o in offsets:
+            if 0 <= i + o < n:
+                L[i, i + o] = rng.standard_normal()
+    return L.tocsr()
+
+
+#: operators for the symmetric part's layout: particle lattices (rows near the boundary their own), a jittered set
+#: in row segments without shared rows, and banded ones with odd rows inside and offsets reaching past a thread's rows
+SYMMETRIC_PART_CASES = {
+    "fo-ssph-plate-41": lambda: _particle_operator("fo-ssph", "plate", 41, h_factor=1.1),
+    "msph-plate-41": lambda: _particle_operator("msph", "plate", 41, h_factor=1.1),
+    "brookshaw-jitter-25": lambda: _particle_operator("sph-brookshaw", "plate", 25, distribution="irregular",
+                                                      gamma=0.25),
+    "fo-ssph-3d": lambda: _particle_operator("fo-ssph", "cube-3d", 9),
+    "banded": lambda: _banded(400, [-7, -3, -1, 0, 1, 2, 5], [*range(10), 200, *range(390, 400)], 1),
+    "banded-wide": lambda: _banded(12, [-9, -2, 0, 1, 8], [0, 5, 11], 2),
+}
+
+
+@pytest.mark.parametrize("case", list(SYMMETRIC_PART_CASES))
+def test_the_symmetric_part_layout_applies_the_symmetric_part(case: str) -> None:
+    """``CompiledEuler.symmetric_part`` (shared rows' patterns symmetrised where every neighbour has the
+    pattern, the other rows their own weights) multiplies as ``(L + L^T)/2`` does, on row segments with and
+    without shared rows; and on a lattice most rows stay shared."""
+    pytest.importorskip("numba")
+    from methods.particles.kernels_numba import CompiledEuler
+
+    L = SYMMETRIC_PART_CASES[case]()
+    n = L.shape[0]
+    v = np.random.default_rng(5).standard_normal(n)
+    want = 0.5 * (L @ v + L.T @ v)
+    layouts = [CompiledEuler(L, dia_fill=100.0), CompiledEuler(L, stencil=False, dia_fill=100.0)]
+    assert {k.format for k in layouts} >= {"dia"}
+    for kernel in layouts:
+        H = kernel.symmetric_part()
+        got = H.run(v, np.zeros(n), 1.0, 1) - v  # one Euler step of size 1 from v, less v: H v
+        # each row summed in another order: round-off of the largest products
+        assert np.abs(got - want).max() <= 1e-13 * np.abs(L).max() * np.abs(v).max() * 10
+        assert H.groups[-1] == H.seg.shape[0] and np.all(np.diff(H.seg[:, 0]) > 0)  # rows in order, every one
+        assert H.seg[:, 1].sum() == n
+    if case == "fo-ssph-plate-41":  # the lattice's interior: its pattern symmetrised, shared
+        assert layouts[0].format == "stencil" and layouts[0].symmetric_part().shared_rows >= 0.25 * n
+    assert CompiledEuler(L, dia_fill=0.0).symmetric_part() is None  # CSR: its products scatter L^T p instead
+
+
+def test_the_symmetric_part_layout_is_not_built_beyond_its_memory_limit() -> None:
+    pytest.importorskip("numba")
+    from methods.particles.kernels_numba import CompiledEuler
+
+    L = _particle_operator("msph", "plate", 25, distribution="irregular", gamma=0.25)
+    kernel = CompiledEuler(L, stencil=False, dia_fill=100.0)
+    assert kernel.symmetric_part(max_bytes=1000) is None  # its weights: n x offsets x 8 bytes, far more
+    lam_kernel, how, _ = dominant_eigenvalue(L, kernel)  # then products by scipy, the same estimate
+    kernel_dense = CompiledEuler(L, stencil=False, dia_fill=100.0)
+    assert how == "lanczos-symmetric-part"
+    assert abs(lam_kernel - dominant_eigenvalue(L, kernel_dense)[0]) <= 1e-8 * abs(lam_kernel)
+
+
+def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("numba")
+    import methods.particles.integrators as integrators
+
+    compiled = integrators.start_vector(1000, 3)
+    monkeypatch.setattr(integrators, "numba_available", lambda: False)
+    plain = integrators.start_vector(1000, 3)
+    assert np.array_equal(compiled, plain)  # the same integer hash, the same conversion
+    assert abs(plain.mean()) < 0.03 and abs(plain.std() * np.sqrt(12) - 1) < 0.05  # uniform on [-1/2, 1/2): 3 sigma
+
+
+def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds_late() -> None:
+    """sph-brookshaw on the plate jittered by 0.25 at 81 x 81: a looser stopping rule (5 % of the spread)
+    stops 2 % inside the extreme eigenvalue; the one kept reaches beyond it."""
+    from scipy.sparse.linalg import eigsh
+
+    L = _particle_operator("sph-brookshaw", "plate", 81, distribution="irregular", gamma=0.25, h_factor=1.1)
+    true = eigsh(L, k=1, which="SA", tol=1e-10, return_eigenvectors=False)[0]  # symmetric: real spectrum
+    lam, how, products = dominant_eigenvalue(L)
+    assert how == "lanczos" and products > 8
+    assert 1.0 <= lam.real / true <= 1.05
+
+
 def test_explicit_dt_above_the_limit_is_refused_unless_allowed() -> None:
     L = _laplacian_1d(50)
     s = _system(L, np.zeros(50))

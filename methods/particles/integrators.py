@@ -600,18 +600,39 @@ def _lanczos_update() -> Callable[[FloatArray, FloatArray, FloatArray, float], t
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(_lanczos_update_py)  # type: ignore[no-any-return]
 
 
+def start_vector(n: int, seed: int = 0) -> FloatArray:
+    """The Lanczos start: ``u_i - 1/2``, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
+    (Steele, Lea & Flood 2014), compiled when numba is importable
+    (:func:`~.kernels_numba.start_vector`, which :class:`~.kernels_numba.KernelLanczos` calls), else
+    by numpy; the same numbers either way."""
+    if numba_available():
+        from .kernels_numba import start_vector as compiled
+
+        v = np.empty(n)
+        compiled(v, 0, n, seed)
+        return v
+    with np.errstate(over="ignore"):
+        z = np.uint64(seed) * np.uint64(0x94D049BB133111EB) + np.arange(1, n + 1, dtype=np.uint64) * np.uint64(
+            0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
+    return (z >> np.uint64(11)).astype(np.float64) * 2.0**-53 - 0.5
+
+
 class _ProductLanczos:
     """Lanczos steps on a symmetric ``product`` (``v -> A v``) from a random start (uniform, seeded),
     the vector updates one compiled pass pair (:func:`_lanczos_update`) on one thread. :meth:`step`
     returns ``(alpha, beta, orth)`` as :class:`~.kernels_numba.KernelLanczos` does (``orth`` at the
     second step only, else 0)."""
 
-    def __init__(self, product: Callable[[FloatArray], FloatArray], n: int, seed: int = 0) -> None:
+    def __init__(self, product: Callable[[FloatArray], FloatArray], n: int, seed: int = 0,
+                 products_per_step: int = 1) -> None:
         self.product, self.update = product, _lanczos_update()
-        v = np.random.default_rng(seed).random(n)  # uniform: a third of a normal sample's cost, as good a start
-        v -= 0.5
+        v = start_vector(n, seed)
         v *= 1.0 / math.sqrt(float(np.add.reduce(v * v)))  # no BLAS: its threads wait for a core on a busy machine
         self.v, self.v_prev, self.b, self.k = v, np.zeros(n), 0.0, 0
+        self.products_per_step = products_per_step
 
     def step(self) -> tuple[float, float, float]:
         self.k += 1
@@ -624,14 +645,27 @@ class _ProductLanczos:
         self.v_prev, self.v = self.v, w
         return a, b, orth
 
+    def run(self, m: int) -> FloatArray:
+        """``m`` steps' rows ``(alpha, beta, orth)``."""
+        return np.array([self.step() for _ in range(m)]).reshape(-1, 3)
 
-def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = 8, k_max: int = 40,
-             rtol: float = 0.03) -> tuple[float, float, float, float, int, bool]:
+
+#: the Lanczos estimate of :func:`dominant_eigenvalue`: at least ``LANCZOS_K_MIN`` steps, stopped when the lower
+#: end's residual is ``LANCZOS_RTOL`` of the Ritz values' spread. Looser is not safe: on the jittered plate at
+#: 81 x 81 (sph-brookshaw), 5 % stops after 9 steps 2 % inside the extreme eigenvalue (a mode Lanczos finds late),
+#: 3 % after 19, 2 % beyond it.
+LANCZOS_K_MIN, LANCZOS_RTOL = 8, 0.03
+
+
+def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k_max: int = 40,
+             rtol: float = LANCZOS_RTOL) -> tuple[float, float, float, float, int, bool]:
     """The extreme Ritz values of a symmetric operator after ``k`` Lanczos steps (Golub & Van Loan,
     *Matrix Computations*, 4th ed., 10.1), with their residual norms ``|beta_k s_k|`` (Parlett,
     *The Symmetric Eigenvalue Problem*, 13.2: an eigenvalue lies within it of the Ritz value).
-    ``steps.step()`` takes one step and returns ``(alpha, beta, orth)``
-    (:class:`_ProductLanczos`, or :class:`~.kernels_numba.KernelLanczos` on a compiled operator).
+    ``steps.run(m)`` takes ``m`` steps and returns their rows ``(alpha, beta, orth)``
+    (:class:`_ProductLanczos`, or :class:`~.kernels_numba.KernelLanczos` on a compiled operator, whose
+    steps of a call are one compiled loop): two steps to the symmetry test, then to ``k_min``, then one
+    a call.
 
     Steps until ``k >= k_min`` and the lower end's residual is at most ``rtol`` times the spread
     of the Ritz values (or ``k_max``, or an invariant subspace). With ``symmetric_check``, the
@@ -647,21 +681,27 @@ def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = 8, k_max: int = 
     alpha: list[float] = []
     beta: list[float] = []
     theta = (0.0, 0.0, 0.0, 0.0)
-    for k in range(1, k_max + 1):
-        a, b, orth = steps.step()
-        if symmetric_check and k == 2 and abs(orth) > 1e-10 * (abs(alpha[0]) + beta[0]):
-            return 0.0, 0.0, 0.0, 0.0, k, False
-        alpha.append(a)
-        beta.append(b)
-        broke = b <= 1e-13 * (abs(a) + (beta[-2] if k > 1 else 0.0))
+    k, batch = 0, (2 if symmetric_check else k_min)  # steps a compiled call: to the symmetry test, to k_min, then 1
+    while k < k_max:
+        broke = False
+        for a, b, orth in steps.run(min(batch, k_max - k)):
+            k += 1
+            if symmetric_check and k == 2 and abs(orth) > 1e-10 * (abs(alpha[0]) + beta[0]):
+                return 0.0, 0.0, 0.0, 0.0, k, False
+            alpha.append(float(a))
+            beta.append(float(b))
+            broke = b <= 1e-13 * (abs(a) + (beta[-2] if k > 1 else 0.0))
+            if broke:
+                break
         if k >= k_min or broke or k == k_max:
             ev, vec, info = dstev(np.array(alpha), np.array(beta[:-1]), compute_v=1)
             if info != 0:  # LAPACK's QL iteration did not converge: scipy's checked driver instead
                 ev, vec = scipy.linalg.eigh_tridiagonal(np.array(alpha), np.array(beta[:-1]))
-            r = np.abs(b * vec[-1, [0, -1]])
+            r = np.abs(beta[-1] * vec[-1, [0, -1]])
             theta = (float(ev[0]), float(r[0]), float(ev[-1]), float(r[1]))
             if broke or theta[1] <= rtol * float(ev[-1] - ev[0]):
                 break
+        batch = k_min - k if k < k_min else 1
     return (*theta, k, True)
 
 
@@ -695,10 +735,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
 
     With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the Lanczos
     steps run on the kernel's own layout (:class:`~.kernels_numba.KernelLanczos`, on
-    ``I + h A``, ``h`` its largest weight's inverse): a step is one compiled pass of the product
-    with the step's two dot products and one orthogonalisation pass, about the cost of an Euler
-    step; on a non-symmetric ``A`` a step of the symmetric part adds ``A^T v``, scattered by each
-    thread's share of rows into a vector of its own (2.6-2.9 Euler steps a Lanczos step).
+    ``I + h A``, ``h`` its largest weight's inverse), several steps a compiled call: a step is one
+    compiled pass of the product with the step's two dot products and one orthogonalisation pass,
+    about the cost of an Euler step. On a non-symmetric ``A`` in row segments the symmetric part
+    is laid out once (:meth:`~.kernels_numba.CompiledEuler.symmetric_part`: its shared rows'
+    patterns symmetrised, the rows near other patterns with weights of their own), so that its
+    steps cost what ``A``'s do; in CSR a step adds ``A^T v``, scattered by each thread's share of
+    rows into a vector of its own (2.6-2.9 Euler steps a Lanczos step).
     Without it, products by scipy (``A^T``: the CSC view of ``A``, no transpose built).
     Small operators (``n <= 64``): dense eigenvalues.
 
@@ -718,8 +761,12 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
 
         h, shift = 1.0 / scale, 1.0
 
-        def steps(symmetric_part: bool) -> Any:
-            return KernelLanczos(kernel, h, symmetric_part=symmetric_part)
+        def steps(symmetric_part: bool, before: Any = None) -> Any:
+            try:
+                return KernelLanczos(kernel, h, symmetric_part=symmetric_part, work=getattr(before, "work", None))
+            except ValueError:  # a symmetric part too large to lay out: products by scipy, of I + h H
+                AT = A.T
+                return _ProductLanczos(lambda v: v + (0.5 * h) * (A @ v + AT @ v), n, products_per_step=2)
         threads = _threads(kernel)
     else:  # products by scipy, of A; the symmetric part's A^T by the CSC view of A (no transpose built)
         h, shift = 1.0, 0.0
@@ -734,17 +781,19 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             w *= 0.5
             return w
 
-        def steps(symmetric_part: bool) -> Any:
-            return _ProductLanczos(product_h if symmetric_part else product, n)
+        def steps(symmetric_part: bool, before: Any = None) -> Any:
+            return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part)
         threads = contextlib.nullcontext()
     how = "lanczos"
     with threads:
-        lo, r_lo, hi, r_hi, k, symmetric = _lanczos(steps(False), symmetric_check=True)
+        first = steps(False)
+        lo, r_lo, hi, r_hi, k, symmetric = _lanczos(first, symmetric_check=True)
         products = k
-        if not symmetric:  # the symmetric part H = (A + A^T) / 2: a product by A and one by A^T a step
+        if not symmetric:  # the symmetric part H = (A + A^T) / 2 (its vectors where the first run's were)
             how = "lanczos-symmetric-part"
-            lo, r_lo, hi, r_hi, k, _ = _lanczos(steps(True), symmetric_check=False)
-            products += 2 * k
+            sym = steps(True, first)
+            lo, r_lo, hi, r_hi, k, _ = _lanczos(sym, symmetric_check=False)
+            products += k * sym.products_per_step
     lo, r_lo, hi, r_hi = (lo - shift) / h, r_lo / h, (hi - shift) / h, r_hi / h
     return _farther(lo - r_lo, hi + r_hi), how, products
 

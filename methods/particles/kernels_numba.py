@@ -469,40 +469,6 @@ def segment_lanczos(seg, groups, offs, coef, pad, h, p, q, inv_c, bc, tile, acc_
     return d1, d2
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS, boundscheck=False)
-def segment_lanczos_symmetric_part(seg, groups, offs, coef, pad, n, h, p, q, inv_c, bc, tile, acc_size, f,  # pragma: no cover
-                                   t):
-    """:func:`csr_lanczos_symmetric_part` with ``L`` as row segments, a share being a thread group:
-    its rows of ``L p`` into ``f`` and its part of ``L^T p`` into ``t[g]``, each diagonal's weights
-    scattered along it (a contiguous loop; a weight past an end lands in a pad)."""
-    for g in prange(groups.size - 1):
-        tg = t[g]
-        for i in range(tg.size):
-            tg[i] = 0.0
-        acc = np.empty(acc_size)
-        for s in range(groups[g], groups[g + 1]):
-            r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
-            step = tile if rs == 0 else m
-            for t0 in range(0, m, step):
-                mt = min(step, m - t0)
-                base = pad + r0 + t0
-                _tile(acc, mt, p, base, offs, coef, k0, k1, c0, rs, t0)
-                fb, pb = f[base:base + mt], p[base:base + mt]
-                for r in range(mt):
-                    fb[r] = acc[r]
-                for k in range(k0, k1):
-                    tb = tg[base + offs[k]:base + offs[k] + mt]
-                    if rs == 0:
-                        w = coef[c0 + k - k0]
-                        for r in range(mt):
-                            tb[r] += w * pb[r]
-                    else:
-                        ws = coef[c0 + (k - k0) * rs + t0:]
-                        for r in range(mt):
-                            tb[r] += ws[r] * pb[r]
-    return _combine(p, q, f, t, 0.5 * h, inv_c, bc, pad, pad + n)
-
-
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
 def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
     """``q <- q - a_c p`` on ``lo:hi``; returns ``|q|^2`` there."""
@@ -524,52 +490,338 @@ def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
     return ss
 
 
+#: the start vector's generator (splitmix64, Steele, Lea & Flood 2014): a hash of the index and seed
+_GOLDEN, _MIX1, _MIX2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
+    """``out[lo + i] = u_i - 1/2`` for ``i < n``, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
+    (numpy's generator costs 2 Euler steps at 10^5 rows); returns their sum of squares."""
+    nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
+    part = np.zeros(nch)
+    s0 = np.uint64(seed) * _MIX2
+    for ch in prange(nch):
+        ss = 0.0
+        for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
+            z = s0 + np.uint64(i + 1) * _GOLDEN
+            z = (z ^ (z >> np.uint64(30))) * _MIX1
+            z = (z ^ (z >> np.uint64(27))) * _MIX2
+            z = z ^ (z >> np.uint64(31))
+            x = float(z >> np.uint64(11)) * 2.0**-53 - 0.5
+            out[lo + i] = x
+            ss += x * x
+        part[ch] = ss
+    ss = 0.0
+    for ch in range(nch):
+        ss += part[ch]
+    return ss
+
+
+@numba.njit(inline="always")
+def _lanczos_scalars(d1, d2, q, p, st, lo, hi, out, j):  # pragma: no cover - compiled
+    """The step's ``alpha`` and ``orth`` from the product pass's sums, the orthogonalisation pass
+    (``beta``), the state ``st = (c, c_prev, b)`` moved on and the step's row ``out[j]``."""
+    c, c_prev = st[0], st[1]
+    a = d1 / c
+    b = math.sqrt(lanczos_orthogonalise(q, p, a / c, lo, hi))
+    st[0], st[1], st[2] = b, c, b
+    out[j, 0], out[j, 1], out[j, 2] = a, b, d2 / c_prev
+
+
+@numba.njit(cache=True, nogil=True)
+def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, t, out):  # pragma: no cover - compiled
+    """``len(out)`` Lanczos steps (:class:`KernelLanczos`) on a CSR operator, compiled end to end; ``pq[cur]``
+    is ``p``. Returns ``(cur, steps taken)`` (fewer once a ``beta`` is zero)."""
+    n = indptr.size - 1
+    for j in range(out.shape[0]):
+        if st[0] == 0.0:
+            return cur, j
+        p, q = pq[cur], pq[1 - cur]
+        inv_c, bc = 1.0 / st[0], st[2] / st[1]
+        if symmetric_part:
+            d1, d2 = csr_lanczos_symmetric_part(indptr, indices, data, h, p, q, inv_c, bc, f, t)
+        else:
+            d1, d2 = csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc)
+        _lanczos_scalars(d1, d2, q, p, st, 0, n, out, j)
+        cur = 1 - cur
+    return cur, out.shape[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile, acc_size, out):  # pragma: no cover
+    """:func:`csr_lanczos_steps` with ``L`` as row segments (padded vectors; a symmetric part is a layout
+    of its own, :meth:`CompiledEuler.symmetric_part`)."""
+    for j in range(out.shape[0]):
+        if st[0] == 0.0:
+            return cur, j
+        p, q = pq[cur], pq[1 - cur]
+        d1, d2 = segment_lanczos(seg, groups, offs, coef, pad, h, p, q, 1.0 / st[0], st[2] / st[1], tile, acc_size)
+        _lanczos_scalars(d1, d2, q, p, st, pad, pad + n, out, j)
+        cur = 1 - cur
+    return cur, out.shape[0]
+
+
+# -- the symmetric part (L + L^T)/2 of a segment layout, as a layout of its own ------------------------
+@numba.njit(cache=True, nogil=True)
+def _pattern_classes(seg, offs, coef, rtol):  # pragma: no cover - compiled
+    """A class a shared segment (-1: rows of their own): equal patterns, the same offsets and weights
+    equal to ``rtol`` times their largest (as the rows of a run are, :class:`CompiledEuler`: the
+    interiors of a lattice's lines, stored as patterns apart, are one class); the first segment of a
+    class is its representative, ``reps[class]``."""
+    ns = seg.shape[0]
+    cls = np.full(ns, -1, dtype=np.int64)
+    reps = np.empty(ns, dtype=np.int64)
+    nr = 0
+    for s in range(ns):
+        if seg[s, 5] != 0:
+            continue
+        k0, k1, c0 = seg[s, 2], seg[s, 3], seg[s, 4]
+        for r in range(nr):
+            t = reps[r]
+            j0, j1, d0 = seg[t, 2], seg[t, 3], seg[t, 4]
+            if j1 - j0 != k1 - k0:
+                continue
+            big = 0.0
+            for k in range(k1 - k0):
+                big = max(big, abs(coef[d0 + k]))
+            same = True
+            for k in range(k1 - k0):
+                if offs[k0 + k] != offs[j0 + k] or abs(coef[c0 + k] - coef[d0 + k]) > rtol * big:
+                    same = False
+                    break
+            if same:
+                cls[s] = r
+                break
+        if cls[s] < 0:
+            reps[nr] = s
+            cls[s] = nr
+            nr += 1
+    return cls, reps[:nr]
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _clean_rows(seg, cls, U):  # pragma: no cover - compiled
+    """For each shared segment, the longest stretch ``[lo, hi)`` of its rows ``i`` every ``i + o``
+    (``o`` in the offsets ``U``, closed under negation) of which is outside the operator or in a shared
+    segment of the same pattern class (:func:`_pattern_classes`): there ``L^T``'s row is the pattern
+    reflected, and the symmetric part's row the pattern symmetrised. Own segments: an empty stretch."""
+    ns = seg.shape[0]
+    starts = seg[:, 0]
+    n = seg[ns - 1, 0] + seg[ns - 1, 1]
+    out = np.empty((ns, 2), dtype=np.int64)
+    for s in prange(ns):
+        lo, hi = seg[s, 0], seg[s, 0] + seg[s, 1]
+        if cls[s] < 0:
+            hi = lo
+        for o in U:
+            if lo >= hi:
+                break
+            a, b = max(lo + o, 0), min(hi + o, n)  # the rows reached
+            if a >= b:
+                continue
+            t = np.searchsorted(starts, a, side="right") - 1
+            best_lo, best_hi, cur = lo, lo, lo
+            while t < ns and starts[t] < b:
+                if cls[t] != cls[s]:  # another pattern: its preimage cuts the stretch
+                    x, y = max(starts[t], a) - o, min(starts[t] + seg[t, 1], b) - o
+                    if x - cur > best_hi - best_lo:
+                        best_lo, best_hi = cur, x
+                    cur = y
+                t += 1
+            if hi - cur > best_hi - best_lo:
+                best_lo, best_hi = cur, hi
+            lo, hi = best_lo, best_hi
+        out[s, 0], out[s, 1] = lo, max(lo, hi)
+    return out
+
+
+@numba.njit(inline="always")
+def _last_at_most(a, lo, hi, x):  # pragma: no cover - compiled
+    """The last index ``j`` in ``[lo, hi)`` of the sorted ``a`` with ``a[j] <= x`` (``lo - 1`` if none)."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _offset_table(seg, offs, U):  # pragma: no cover - compiled
+    """``table[t, u]``: the position ``k - k0`` of the offset ``U[u]`` in segment ``t``'s offsets, or -1."""
+    table = np.full((seg.shape[0], U.size), -1, dtype=np.int64)
+    for t in range(seg.shape[0]):
+        u = 0
+        for k in range(seg[t, 2], seg[t, 3]):  # both sorted: one merge
+            while U[u] < offs[k]:
+                u += 1
+            table[t, u] = k - seg[t, 2]
+    return table
+
+
+@numba.njit(inline="always", boundscheck=False)
+def _add_diagonal(seg, starts, table, coef, n, u, x, m, t, out, scale):  # pragma: no cover - compiled
+    """``out[i - x] += scale L[i, i + U[u]]`` for the rows ``i`` in ``[x, x + m)`` inside the operator,
+    from segment ``t`` on (the one holding ``max(x, 0)`` or before it); returns the segment holding
+    ``max(x, 0)`` (the next call's start when ``x`` grows)."""
+    xa, ya = max(x, 0), min(x + m, n)
+    if xa >= ya:
+        return t
+    while t + 1 < starts.size and starts[t + 1] <= xa:
+        t += 1
+    first = t
+    while True:
+        r0, sm, c0, rs = seg[t, 0], seg[t, 1], seg[t, 4], seg[t, 5]
+        k = table[t, u]
+        lo, hi = max(r0, xa), min(r0 + sm, ya)
+        if k >= 0:
+            if rs == 0:
+                w = scale * coef[c0 + k]
+                for i in range(lo - x, hi - x):
+                    out[i] += w
+            else:
+                ws = coef[c0 + k * rs + lo - r0:]
+                ot = out[lo - x:]
+                for i in range(hi - lo):
+                    ot[i] += scale * ws[i]
+        if r0 + sm >= ya or t + 1 >= starts.size:
+            return first
+        t += 1
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, boundscheck=False)
+def _symmetric_rows(seg, offs, coef, n, U, rows, at, out):  # pragma: no cover - compiled
+    """The weights ``(L[i, i+o] + L[i+o, i]) / 2`` of the stretches of rows ``rows[p] = (first, count)``
+    over the offsets ``U`` (sorted, closed under negation: ``U[-1 - u] = -U[u]``), written as blocked
+    diagonals from ``out[at[p]]``."""
+    starts = np.ascontiguousarray(seg[:, 0])
+    table = _offset_table(seg, offs, U)
+    nu = U.size
+    for p in prange(rows.shape[0]):
+        a, m = rows[p, 0], rows[p, 1]
+        here = _last_at_most(starts, 0, starts.size, a)  # the segment of row a
+        there = _last_at_most(starts, 0, starts.size, max(a + U[0], 0))  # of the first row reaching it
+        for u in range(nu):
+            dst = out[at[p] + u * m:at[p] + (u + 1) * m]
+            for r in range(m):
+                dst[r] = 0.0
+            _add_diagonal(seg, starts, table, coef, n, u, a, m, here, dst, 0.5)  # L's own row
+            there = _add_diagonal(seg, starts, table, coef, n, nu - 1 - u, a + U[u], m, there, dst, 0.5)  # L^T's
+
+
+@numba.njit(cache=True, nogil=True)
+def _symmetric_plan(seg, groups, cls, clean, block):  # pragma: no cover - compiled
+    """The segments of the symmetric part in row order, ``(first, rows, class)`` (class -1: rows of their
+    own, :func:`_symmetric_rows`), and each one's thread group: each segment of ``L`` split into its
+    clean stretch (:func:`_clean_rows`), shared with its class's pattern symmetrised, and the rows
+    before and after it, which join the run of own rows before them when it is of the same group and
+    stays within ``block`` rows."""
+    ns = seg.shape[0]
+    out = np.empty((3 * ns, 4), dtype=np.int64)
+    r, g = -1, 0
+    for s in range(ns):
+        while groups[g + 1] <= s:
+            g += 1
+        ends = (seg[s, 0], clean[s, 0], clean[s, 1], seg[s, 0] + seg[s, 1])
+        for j in range(3):
+            a, m = ends[j], ends[j + 1] - ends[j]
+            if m <= 0:
+                continue
+            c = cls[s] if j == 1 else -1
+            if c < 0 and r >= 0 and out[r, 2] < 0 and out[r, 3] == g and out[r, 0] + out[r, 1] == a \
+                    and out[r, 1] + m <= block:
+                out[r, 1] += m
+            else:
+                r += 1
+                out[r, 0], out[r, 1], out[r, 2], out[r, 3] = a, m, c, g
+    return out[:r + 1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _symmetrised_patterns(seg, offs, coef, reps, U, k_base, c_base, o_out, w_out):  # pragma: no cover - compiled
+    """Each class representative's pattern symmetrised, ``(w(o) + w(-o))/2`` over ``U`` (its zeros left
+    out, at least one kept): the offsets into ``o_out[k_base:]`` and the weights into ``w_out[c_base:]``,
+    one after another (room for ``len(reps) * len(U)`` each); returns each one's ``(k0, k1, c0)``."""
+    nu = U.size
+    table = _offset_table(seg[reps], offs, U)
+    o_out, w_out = o_out[k_base:], w_out[c_base:]
+    at = np.empty((reps.size, 3), dtype=np.int64)
+    j = 0
+    for r in range(reps.size):
+        c0 = seg[reps[r], 4]
+        start = j
+        for u in range(nu):
+            w = 0.0
+            if table[r, u] >= 0:
+                w += coef[c0 + table[r, u]]
+            if table[r, nu - 1 - u] >= 0:
+                w += coef[c0 + table[r, nu - 1 - u]]
+            if w != 0.0:
+                o_out[j], w_out[j] = U[u], 0.5 * w
+                j += 1
+        if j == start:  # a pattern of zeros: one offset, as every segment has one
+            o_out[j], w_out[j] = U[0], 0.0
+            j += 1
+        at[r, 0], at[r, 1], at[r, 2] = k_base + start, k_base + j, c_base + start
+    return at
+
+
 class KernelLanczos:
     """Lanczos steps on ``M = I + h L`` (``symmetric_part``: on ``I + h (L + L^T)/2``) by the compiled
-    operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`step` returns the
-    step's ``(alpha, beta, v_{j-1} . (M v_j - b_{j-1} v_{j-1}))``; the last is zero to round-off when
-    ``M`` is symmetric (``v_{j-1}^T M v_j = beta_{j-1}``), the test of symmetry at the second step.
+    operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`run` takes ``m`` steps
+    in one compiled call and returns a row ``(alpha, beta, v_{j-1} . (M v_j - b_{j-1} v_{j-1}))`` a
+    step (:meth:`step`: one); the last is zero to round-off when ``M`` is symmetric
+    (``v_{j-1}^T M v_j = beta_{j-1}``), the test of symmetry at the second step.
 
     Each step is the product pass and one orthogonalisation pass, with the thread count the
-    operator's steps run with; a product by the symmetric part adds ``L^T p``, scattered by each
-    share of rows into a vector of its own, and one pass that adds them.
+    operator's steps run with; the two vectors live in ``work`` (flat, at least twice the padded
+    length; another instance's ``work``: memory already mapped) or a new array, kept as ``work``.
+    The symmetric part of row segments is a layout of its own
+    (:meth:`CompiledEuler.symmetric_part`, built here; ``ValueError`` where it is not built); of CSR
+    a product adds ``L^T p``, scattered by each share of rows into a vector of its own, and one pass
+    that adds them.
     """
 
-    def __init__(self, op: CompiledEuler, h: float, symmetric_part: bool = False, seed: int = 0) -> None:
+    def __init__(self, op: CompiledEuler, h: float, symmetric_part: bool = False, seed: int = 0,
+                 work: FloatArray | None = None) -> None:
+        if symmetric_part and op.format != "csr":
+            H = op.symmetric_part()
+            if H is None:
+                raise ValueError("the symmetric part of this layout is too large to build")
+            op, symmetric_part = H, False
         self.op, self.h, self.symmetric_part = op, float(h), bool(symmetric_part)
+        self.products_per_step = 2 if self.symmetric_part else 1  # by L, or by L and L^T (CSR's symmetric part)
         size = op.n if op.format == "csr" else op.size
-        self.lo = 0 if op.format == "csr" else op.pad
-        self.hi = self.lo + op.n
-        self.p, self.q = np.zeros(size), np.zeros(size)
-        v = np.random.default_rng(seed).random(op.n)  # uniform: a third of a normal sample's cost, as good a start
-        v -= 0.5
-        self.p[self.lo:self.hi] = v
-        self.c, self.c_prev, self.b = math.sqrt(float(np.add.reduce(v * v))), 1.0, 0.0
-        if self.symmetric_part:  # L p, and L^T p in parts, one a share of rows (thread group)
-            self.f = np.zeros(size)
-            self.t = np.zeros((2 if op.format == "csr" else op.groups.size - 1, size))
+        lo = 0 if op.format == "csr" else op.pad
+        if work is not None and work.size >= 2 * size:  # another run's vectors (their pages already mapped)
+            self.work = work
+            work[:2 * size] = 0.0
+        else:
+            self.work = np.zeros(2 * size)
+        self.pq, self.cur = self.work[:2 * size].reshape(2, size), 0  # p = pq[cur], q the other
+        # a uniform start (as good as a normal one, and cheaper)
+        self.st = np.array([math.sqrt(start_vector(self.pq[0], lo, op.n, seed)), 1.0, 0.0])  # (c, c_prev, b)
+        # CSR's symmetric part: L p, and L^T p in parts, one a share of rows
+        self.f = np.zeros(size if self.symmetric_part else 0)
+        self.t = np.zeros((2, size) if self.symmetric_part else (2, 0))
+
+    def run(self, m: int) -> FloatArray:
+        """``m`` steps; their rows ``(alpha, beta, orth)`` (fewer rows after a zero ``beta``)."""
+        op, out = self.op, np.empty((int(m), 3))
+        if op.format == "csr":
+            self.cur, done = csr_lanczos_steps(op.indptr, op.indices, op.data, self.h, self.pq, self.cur, self.st,
+                                               self.symmetric_part, self.f, self.t, out)
+        else:
+            self.cur, done = segment_lanczos_steps(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n, self.h,
+                                                   self.pq, self.cur, self.st, op.tile, op.acc_size, out)
+        return out[:done]
 
     def step(self) -> tuple[float, float, float]:
-        op, p, q = self.op, self.p, self.q
-        inv_c, bc = 1.0 / self.c, self.b / self.c_prev
-        if op.format == "csr":
-            if self.symmetric_part:
-                d1, d2 = csr_lanczos_symmetric_part(op.indptr, op.indices, op.data, self.h, p, q, inv_c, bc,
-                                                    self.f, self.t)
-            else:
-                d1, d2 = csr_lanczos(op.indptr, op.indices, op.data, self.h, p, q, inv_c, bc)
-        elif self.symmetric_part:
-            d1, d2 = segment_lanczos_symmetric_part(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n, self.h, p, q,
-                                                    inv_c, bc, op.tile, op.acc_size, self.f, self.t)
-        else:
-            d1, d2 = segment_lanczos(op.seg, op.groups, op.offsets, op.coef, op.pad, self.h, p, q, inv_c, bc,
-                                     op.tile, op.acc_size)
-        a = d1 * inv_c
-        orth = d2 / self.c_prev
-        b = math.sqrt(lanczos_orthogonalise(q, p, a * inv_c, self.lo, self.hi))
-        self.p, self.q = q, p  # p_{j+1} (norm b) and p_j
-        self.c_prev, self.c, self.b = self.c, b, b
-        return a, b, orth
+        """One step's ``(alpha, beta, orth)`` (NaN after a zero ``beta``)."""
+        row = self.run(1)
+        return (float(row[0, 0]), float(row[0, 1]), float(row[0, 2])) if row.size else (math.nan,) * 3
 
 
 @functools.cache
@@ -580,7 +832,7 @@ def warm_lanczos() -> None:
     L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
     for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0)):
         for symmetric_part in (False, True):
-            KernelLanczos(op, 0.25, symmetric_part).step()
+            KernelLanczos(op, 0.25, symmetric_part).run(2)  # (the segments' symmetric part: its build too)
 
 
 class CompiledEuler:
@@ -611,9 +863,10 @@ class CompiledEuler:
         A.sort_indices()
         self.n = n = A.shape[0]
         self.nnz = A.nnz
+        self.rtol = float(rtol)
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
-        offsets = np.unique(offs)
+        self.all_offsets = offsets = np.unique(offs)
         self.threads = ThreadChooser()
         if not (n and offsets.size and offsets.size * n <= dia_fill * A.nnz):
             self.format = "csr"
@@ -655,6 +908,54 @@ class CompiledEuler:
         self.pad = int(max(-offsets.min(), 0)) + 8
         self.size = n + int(max(offsets.max(), 0)) + 2 * self.pad
         self._bytes = self.seg.nbytes + self.offsets.nbytes + self.coef.nbytes
+
+    def symmetric_part(self, block: int = 16384, max_bytes: int | None = None) -> CompiledEuler | None:
+        """The symmetric part ``H = (L + L^T)/2`` of a row-segment layout as a layout of its own, built
+        from this one (not kept), or None: for CSR, or where ``H``'s weights would take more than
+        ``max_bytes`` (default: twice this layout's and 16 doubles a row).
+
+        A shared segment's rows every neighbour of which (the offsets of ``L`` and their negatives) is
+        outside the operator or in a segment of the same pattern (:func:`_clean_rows`) share the
+        pattern symmetrised, ``(w(o) + w(-o))/2``; every other row gets its own weights
+        ``(L[i, i+o] + L[i+o, i])/2`` over all those offsets (:func:`_symmetric_rows`), consecutive
+        such rows of one thread group merged into runs of at most ``block``. On the plate's
+        lattice only rows near the boundary have their own, so a product by ``H`` costs what a step
+        by ``L`` does and building it a few steps; on a layout without shared rows it is a pass
+        over ``L``'s weights. The segments stay inside the thread groups of ``L``."""
+        if self.format == "csr":
+            return None
+        U = np.union1d(self.all_offsets, -self.all_offsets)
+        nu, seg = U.size, self.seg
+        cls, reps = _pattern_classes(seg, self.offsets, self.coef, self.rtol)
+        plan = _symmetric_plan(seg, self.groups, cls, _clean_rows(seg, cls, U), int(block))
+        own = plan[:, 2] < 0
+        rows = np.ascontiguousarray(plan[own, :2])
+        limit = 2 * self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
+        if 8 * nu * int(rows[:, 1].sum()) > limit:
+            return None
+        at = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+        np.cumsum(nu * rows[:, 1], out=at[1:])
+        weights = np.empty(int(at[-1]) + nu * reps.size)  # the own rows', then the patterns' (no copy to join them)
+        offsets = np.empty(nu * (1 + reps.size), dtype=np.int64)
+        offsets[:nu] = U
+        _symmetric_rows(seg, self.offsets, self.coef, self.n, U, rows, at[:-1], weights)
+        p_at = _symmetrised_patterns(seg, self.offsets, self.coef, reps, U, nu, int(at[-1]), offsets, weights)
+        H_seg = np.empty((plan.shape[0], 6), dtype=np.int64)
+        H_seg[:, :2] = plan[:, :2]
+        H_seg[own, 2], H_seg[own, 3], H_seg[own, 4], H_seg[own, 5] = 0, nu, at[:-1], rows[:, 1]
+        H_seg[~own, 2:5], H_seg[~own, 5] = p_at[plan[~own, 2]], 0
+        H = CompiledEuler.__new__(CompiledEuler)
+        H.n, H.nnz, H.threads, H.format, H.tile, H.rtol = self.n, 0, self.threads, self.format, self.tile, self.rtol
+        H.seg = H_seg
+        H.groups = np.searchsorted(plan[:, 3], np.arange(self.groups.size)).astype(np.int64)
+        H.offsets, H.coef = offsets, weights
+        H.all_offsets = U
+        H.shared_rows = int(self.n - rows[:, 1].sum())
+        H.acc_size = int(max(self.tile, rows[:, 1].max(initial=0)))
+        H.pad = int(max(U.max(), 0)) + 8
+        H.size = self.n + int(max(U.max(), 0)) + 2 * H.pad
+        H._bytes = H.seg.nbytes + H.offsets.nbytes + H.coef.nbytes
+        return H
 
     @property
     def bytes_moved(self) -> int:
