@@ -7,8 +7,9 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    by the run's compiled kernel) on the plate's ``sph-brookshaw``
    and ``fo-ssph`` operators (lattice, h = 1.1 dx; 81 x 81 to 321 x 321), and ``sph-brookshaw``
    and ``msph`` on the set jittered by 0.25 at 161 x 161 (fo-ssph and cspm refuse such sets:
-   their operators have eigenvalues of positive real part there), best of 3, alternately with
-   20 steps of the numba kernel (best of 3).
+   their operators have eigenvalues of positive real part there), msph's also in CSR (as the kernel
+   stores a set whose order leaves too many offsets), best of 5, alternately with
+   20 steps of the numba kernel (best of 5).
    Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: on a
    non-symmetric operator in row segments its symmetric part laid out once, then Lanczos steps that
    cost what Euler steps do). Its growth against the unknowns (at most linear).
@@ -80,10 +81,16 @@ def stability() -> None:
           "(Lanczos bound of the dominant eigenvalue)")
     cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321, 641, 1001)]
     cases += [(name, 161, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
+    cases += [("msph", 161, {"distribution": "irregular", "gamma": 0.25, "csr": True})]  # as an unordered set's
     grow: dict[str, tuple[list[int], list[float]]] = {}
     for name, N, params in cases:
+        csr = params.pop("csr", False) if params else False
         solver = _plate_solver(name, N, **params)
         system = solver.system
+        if csr:  # the operator in CSR, as the kernel stores a set whose order leaves too many offsets
+            from methods.particles.kernels_numba import CompiledEuler
+
+            system.compiled = CompiledEuler(system.L, dia_fill=0.0)
         E = compiled_euler(system)
         E.warm()
         u, c = np.random.default_rng(0).random(E.n), np.zeros(E.n)
@@ -99,7 +106,7 @@ def stability() -> None:
             check = min(check, history.best_time(functools.partial(stability_estimate, system, dt, "euler"), 1))
             checked = system.stability
             steps20 = min(steps20, history.best_time(functools.partial(stepper.advance, c, 1e-12, 20), 1))
-        tag = f"{name} {N}" + (" jitter" if params else "")
+        tag = f"{name} {N}" + (" jitter" if params else "") + (" csr" if csr else "")
         ratio, ratio_check = est / steps20, check / steps20
         print(f"   {tag:24s} n={E.n:7d} {E.format:8s} 20 steps {steps20 * 1e3:7.2f} ms; check of a given dt "
               f"{check * 1e3:6.2f} ms ({checked.how}), ratio {ratio_check:5.2f} (target <= 1): "

@@ -271,31 +271,42 @@ def test_the_symmetric_part_layout_applies_the_symmetric_part(case: str) -> None
     n = L.shape[0]
     v = np.random.default_rng(5).standard_normal(n)
     want = 0.5 * (L @ v + L.T @ v)
-    layouts = [CompiledEuler(L, dia_fill=100.0), CompiledEuler(L, stencil=False, dia_fill=100.0)]
-    assert {k.format for k in layouts} >= {"dia"}
+    layouts = [CompiledEuler(L, dia_fill=100.0), CompiledEuler(L, stencil=False, dia_fill=100.0),
+               CompiledEuler(L, dia_fill=0.0)]
+    assert {k.format for k in layouts} >= {"dia", "csr"}
     for kernel in layouts:
         H = kernel.symmetric_part()
+        assert H.format == kernel.format
         got = H.run(v, np.zeros(n), 1.0, 1) - v  # one Euler step of size 1 from v, less v: H v
         # each row summed in another order: round-off of the largest products
         assert np.abs(got - want).max() <= 1e-13 * np.abs(L).max() * np.abs(v).max() * 10
-        assert H.groups[-1] == H.seg.shape[0] and np.all(np.diff(H.seg[:, 0]) > 0)  # rows in order, every one
-        assert H.seg[:, 1].sum() == n
+        if H.format == "csr":  # rows sorted, as the kernels and the merge assume
+            assert all(np.all(np.diff(H.indices[a:b].astype(np.int64)) > 0) for a, b in zip(H.indptr[:-1], H.indptr[1:]))
+        else:
+            assert H.groups[-1] == H.seg.shape[0] and np.all(np.diff(H.seg[:, 0]) > 0)  # rows in order, every one
+            assert H.seg[:, 1].sum() == n
     if case == "fo-ssph-plate-41":  # the lattice's interior: its pattern symmetrised, shared
         assert layouts[0].format == "stencil" and layouts[0].symmetric_part().shared_rows >= 0.25 * n
-    assert CompiledEuler(L, dia_fill=0.0).symmetric_part() is None  # CSR: its products scatter L^T p instead
 
 
 def test_the_symmetric_part_layout_is_not_built_beyond_its_memory_limit() -> None:
+    """Past ``max_bytes`` no layout is built: CSR's Lanczos steps then scatter ``L^T p`` (the same
+    recurrence), row segments refuse (the estimate then takes scipy's products)."""
     pytest.importorskip("numba")
-    from methods.particles.kernels_numba import CompiledEuler
+    from methods.particles.kernels_numba import CompiledEuler, KernelLanczos
 
     L = _particle_operator("msph", "plate", 25, distribution="irregular", gamma=0.25)
-    kernel = CompiledEuler(L, stencil=False, dia_fill=100.0)
-    assert kernel.symmetric_part(max_bytes=1000) is None  # its weights: n x offsets x 8 bytes, far more
-    lam_kernel, how, _ = dominant_eigenvalue(L, kernel)  # then products by scipy, the same estimate
-    kernel_dense = CompiledEuler(L, stencil=False, dia_fill=100.0)
-    assert how == "lanczos-symmetric-part"
-    assert abs(lam_kernel - dominant_eigenvalue(L, kernel_dense)[0]) <= 1e-8 * abs(lam_kernel)
+    h = 1.0 / abs(L).max()
+    reference = KernelLanczos(CompiledEuler(L, stencil=False, dia_fill=100.0), h, symmetric_part=True).run(8)
+    for kernel in (CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)):
+        assert kernel.symmetric_part(max_bytes=1000) is None  # its weights: n x offsets x 8 bytes, far more
+        if kernel.format == "csr":  # then CSR's products scatter L^T p: the same recurrence
+            steps = KernelLanczos(kernel, h, symmetric_part=True, max_bytes=1000)
+            assert steps.products_per_step == 2
+            assert np.allclose(steps.run(8)[:, :2], reference[:, :2], rtol=1e-9, atol=1e-12)  # sums in another order
+        else:
+            with pytest.raises(ValueError, match="too large"):
+                KernelLanczos(kernel, h, symmetric_part=True, max_bytes=1000)
 
 
 def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -740,8 +740,10 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     about the cost of an Euler step. On a non-symmetric ``A`` in row segments the symmetric part
     is laid out once (:meth:`~.kernels_numba.CompiledEuler.symmetric_part`: its shared rows'
     patterns symmetrised, the rows near other patterns with weights of their own), so that its
-    steps cost what ``A``'s do; in CSR a step adds ``A^T v``, scattered by each thread's share of
-    rows into a vector of its own (2.6-2.9 Euler steps a Lanczos step).
+    steps cost what ``A``'s do; in CSR likewise (``A^T`` by a counting sort of the columns, each
+    row merged with ``A``'s). Where that layout would take too much memory, a CSR step adds
+    ``A^T v``, scattered by each thread's share of rows into a vector of its own (2.6-2.9 Euler
+    steps a Lanczos step), and row segments take scipy's products.
     Without it, products by scipy (``A^T``: the CSC view of ``A``, no transpose built).
     Small operators (``n <= 64``): dense eigenvalues.
 

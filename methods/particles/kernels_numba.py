@@ -768,6 +768,68 @@ def _symmetrised_patterns(seg, offs, coef, reps, U, k_base, c_base, o_out, w_out
     return at
 
 
+@numba.njit(cache=True, nogil=True)
+def _csr_transpose(indptr, indices, data):  # pragma: no cover - compiled
+    """``L^T`` of a CSR operator in CSR by a counting sort of the columns (its rows come out sorted):
+    ``(indptr, indices, data)``."""
+    n = indptr.size - 1
+    nnz = indptr[n]
+    tp = np.zeros(n + 1, dtype=indptr.dtype)
+    for k in range(nnz):
+        tp[indices[k] + 1] += 1
+    for i in range(n):
+        tp[i + 1] += tp[i]
+    ti = np.empty(nnz, dtype=indices.dtype)
+    td = np.empty(nnz)
+    fill = tp[:n].copy()
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            ti[fill[j]] = i
+            td[fill[j]] = data[k]
+            fill[j] += 1
+    return tp, ti, td
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _csr_merge(indptr, indices, data, tp, ti, td):  # pragma: no cover - compiled
+    """``(L + L^T)/2`` in CSR from the sorted rows of ``L`` and of ``L^T`` (:func:`_csr_transpose`), each row
+    merged, counted and written on all cores: ``(indptr, indices, data)``."""
+    n = indptr.size - 1
+    count = np.zeros(n + 1, dtype=indptr.dtype)
+    for i in prange(n):
+        a, a1, b, b1, c = indptr[i], indptr[i + 1], tp[i], tp[i + 1], 0
+        while a < a1 or b < b1:
+            if b == b1 or (a < a1 and indices[a] < ti[b]):
+                a += 1
+            elif a == a1 or ti[b] < indices[a]:
+                b += 1
+            else:
+                a += 1
+                b += 1
+            c += 1
+        count[i + 1] = c
+    for i in range(n):
+        count[i + 1] += count[i]
+    hi = np.empty(count[n], dtype=indices.dtype)
+    hd = np.empty(count[n])
+    for i in prange(n):
+        a, a1, b, b1, c = indptr[i], indptr[i + 1], tp[i], tp[i + 1], count[i]
+        while a < a1 or b < b1:
+            if b == b1 or (a < a1 and indices[a] < ti[b]):
+                hi[c], hd[c] = indices[a], 0.5 * data[a]
+                a += 1
+            elif a == a1 or ti[b] < indices[a]:
+                hi[c], hd[c] = ti[b], 0.5 * td[b]
+                b += 1
+            else:
+                hi[c], hd[c] = indices[a], 0.5 * (data[a] + td[b])
+                a += 1
+                b += 1
+            c += 1
+    return count, hi, hd
+
+
 class KernelLanczos:
     """Lanczos steps on ``M = I + h L`` (``symmetric_part``: on ``I + h (L + L^T)/2``) by the compiled
     operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`run` takes ``m`` steps
@@ -778,19 +840,19 @@ class KernelLanczos:
     Each step is the product pass and one orthogonalisation pass, with the thread count the
     operator's steps run with; the two vectors live in ``work`` (flat, at least twice the padded
     length; another instance's ``work``: memory already mapped) or a new array, kept as ``work``.
-    The symmetric part of row segments is a layout of its own
-    (:meth:`CompiledEuler.symmetric_part`, built here; ``ValueError`` where it is not built); of CSR
-    a product adds ``L^T p``, scattered by each share of rows into a vector of its own, and one pass
-    that adds them.
+    The symmetric part is a layout of its own (:meth:`CompiledEuler.symmetric_part`, built here);
+    where it is too large to build, a product of CSR adds ``L^T p``, scattered by each share of rows
+    into a vector of its own, and one pass that adds them (row segments: ``ValueError``).
     """
 
     def __init__(self, op: CompiledEuler, h: float, symmetric_part: bool = False, seed: int = 0,
-                 work: FloatArray | None = None) -> None:
-        if symmetric_part and op.format != "csr":
-            H = op.symmetric_part()
-            if H is None:
+                 work: FloatArray | None = None, max_bytes: int | None = None) -> None:
+        if symmetric_part:
+            H = op.symmetric_part(max_bytes=max_bytes)
+            if H is not None:
+                op, symmetric_part = H, False
+            elif op.format != "csr":
                 raise ValueError("the symmetric part of this layout is too large to build")
-            op, symmetric_part = H, False
         self.op, self.h, self.symmetric_part = op, float(h), bool(symmetric_part)
         self.products_per_step = 2 if self.symmetric_part else 1  # by L, or by L and L^T (CSR's symmetric part)
         size = op.n if op.format == "csr" else op.size
@@ -910,9 +972,9 @@ class CompiledEuler:
         self._bytes = self.seg.nbytes + self.offsets.nbytes + self.coef.nbytes
 
     def symmetric_part(self, block: int = 16384, max_bytes: int | None = None) -> CompiledEuler | None:
-        """The symmetric part ``H = (L + L^T)/2`` of a row-segment layout as a layout of its own, built
-        from this one (not kept), or None: for CSR, or where ``H``'s weights would take more than
-        ``max_bytes`` (default: twice this layout's and 16 doubles a row).
+        """The symmetric part ``H = (L + L^T)/2`` of this layout as a layout of its own, built from this
+        one (not kept), or None where ``H``'s weights would take more than ``max_bytes`` (default:
+        twice this layout's and 16 doubles a row; CSR: once, :meth:`_csr_symmetric_part`).
 
         A shared segment's rows every neighbour of which (the offsets of ``L`` and their negatives) is
         outside the operator or in a segment of the same pattern (:func:`_clean_rows`) share the
@@ -923,7 +985,7 @@ class CompiledEuler:
         by ``L`` does and building it a few steps; on a layout without shared rows it is a pass
         over ``L``'s weights. The segments stay inside the thread groups of ``L``."""
         if self.format == "csr":
-            return None
+            return self._csr_symmetric_part(max_bytes)
         U = np.union1d(self.all_offsets, -self.all_offsets)
         nu, seg = U.size, self.seg
         cls, reps = _pattern_classes(seg, self.offsets, self.coef, self.rtol)
@@ -956,6 +1018,27 @@ class CompiledEuler:
         H.size = self.n + int(max(U.max(), 0)) + 2 * H.pad
         H._bytes = H.seg.nbytes + H.offsets.nbytes + H.coef.nbytes
         return H
+
+    def _csr_symmetric_part(self, max_bytes: int | None) -> CompiledEuler | None:
+        """:meth:`symmetric_part` of a CSR layout, in CSR: ``L^T`` by a counting sort
+        (:func:`_csr_transpose`); where its pattern is ``L``'s (a particle operator's: its pairs are
+        symmetric) ``H`` keeps ``L``'s pattern arrays and only its weights are new, else the rows are
+        merged (:func:`_csr_merge`). None where the transpose and ``H`` would take more than
+        ``max_bytes`` (default: this layout's and 16 doubles a row)."""
+        limit = self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
+        if self._bytes > limit:  # the transpose alone: L's size
+            return None
+        tp, ti, td = _csr_transpose(self.indptr, self.indices, self.data)
+        H = CompiledEuler.__new__(CompiledEuler)
+        if np.array_equal(tp, self.indptr) and np.array_equal(ti, self.indices):
+            td += self.data
+            td *= 0.5
+            H.indptr, H.indices, H.data = self.indptr, self.indices, td
+        else:
+            H.indptr, H.indices, H.data = _csr_merge(self.indptr, self.indices, self.data, tp, ti, td)
+        H.n, H.nnz, H.threads, H.format, H.rtol = self.n, int(H.data.size), self.threads, "csr", self.rtol
+        H._bytes = H.data.nbytes + H.indices.nbytes + H.indptr.nbytes
+        return H if H.data.nbytes <= limit else None
 
     @property
     def bytes_moved(self) -> int:
