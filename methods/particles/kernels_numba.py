@@ -888,13 +888,15 @@ class KernelLanczos:
 
 @functools.cache
 def warm_lanczos() -> None:
-    """Compile (or load from the cache), once a process, the Lanczos kernels of both layouts, by a step of each kind on
-    tiny operators of the same argument types (a 1D Laplacian as row segments and as CSR)."""
+    """Compile (or load from the cache), once a process, the Lanczos kernels of both layouts and the builds of their
+    symmetric parts, by steps of each kind on tiny operators of the same argument types (a 1D Laplacian as row segments
+    and as CSR, and one with an entry off its mirror in CSR)."""
     n = 40
     L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
-    for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0)):
+    skew = (L + sparse.csr_matrix(([0.5], ([0], [3])), shape=(n, n))).tocsr()  # a pattern not symmetric: CSR rows merged
+    for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0), CompiledEuler(skew, dia_fill=0.0)):
         for symmetric_part in (False, True):
-            KernelLanczos(op, 0.25, symmetric_part).run(2)  # (the segments' symmetric part: its build too)
+            KernelLanczos(op, 0.25, symmetric_part).run(2)  # (a symmetric part: its build too)
 
 
 class CompiledEuler:
