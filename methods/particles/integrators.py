@@ -653,8 +653,10 @@ class _ProductLanczos:
 #: the Lanczos estimate of :func:`dominant_eigenvalue`: at least ``LANCZOS_K_MIN`` steps, stopped when the lower
 #: end's residual is ``LANCZOS_RTOL`` of the Ritz values' spread. Looser is not safe: on the jittered plate at
 #: 81 x 81 (sph-brookshaw), 5 % stops after 9 steps 2 % inside the extreme eigenvalue (a mode Lanczos finds late),
-#: 3 % after 19, 2 % beyond it.
-LANCZOS_K_MIN, LANCZOS_RTOL = 8, 0.03
+#: 3 % after 19, 2 % beyond it. The end widened by its residual is not a proof: on fo-ssph's plate operators at
+#: 161 x 161 and 321 x 321 it lands 0.02 % and 0.2 % inside the dominant eigenvalue (ARPACK), so the estimate is
+#: widened by ``LANCZOS_MARGIN`` of itself as well.
+LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.01
 
 
 def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k_max: int = 40,
@@ -726,9 +728,11 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     eigenvalues from below (Bendixson 1902: :math:`\lambda(A)` lies in the numerical range,
     whose real parts are :math:`[\lambda_{min}(H), \lambda_{max}(H)]`). The estimate is the
     end of the Ritz values farthest from zero widened by its residual norm,
-    :math:`\theta_{min} - |\beta_k s_k|`, taken as a real eigenvalue: on the particle
-    operators of the plate (2D lattice and jittered, 81 x 81 to 321 x 321) 0.4 % to 1.7 % beyond
-    the true one (ARPACK), which the tests bound by 5 %. The spectra of these diffusion
+    :math:`\theta_{min} - |\beta_k s_k|`, and by 1 % of itself (``LANCZOS_MARGIN``), taken as a
+    real eigenvalue: on the particle operators of the plate (sph-brookshaw, fo-ssph, msph, cspm;
+    2D lattice and jittered, 81 x 81 to 321 x 321) 0.8 % to 5.3 % beyond the true one (ARPACK;
+    without the margin fo-ssph's at 321 x 321 was 0.2 % inside), which the tests bound by 5 % on
+    their sets. The spectra of these diffusion
     operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue
     on jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler
     limit :math:`-2x / (x^2 + y^2)` by 0.1 %).
@@ -797,7 +801,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             lo, r_lo, hi, r_hi, k, _ = _lanczos(sym, symmetric_check=False)
             products += k * sym.products_per_step
     lo, r_lo, hi, r_hi = (lo - shift) / h, r_lo / h, (hi - shift) / h, r_hi / h
-    return _farther(lo - r_lo, hi + r_hi), how, products
+    return _farther(lo - r_lo, hi + r_hi) * (1.0 + LANCZOS_MARGIN), how, products
 
 
 @contextlib.contextmanager
