@@ -332,6 +332,21 @@ def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds
     assert 1.0 <= lam.real / true <= 1.05
 
 
+def test_the_estimate_of_a_non_symmetric_operator_is_safe_with_its_margin() -> None:
+    """fo-ssph on the plate at 161 x 161: the Ritz value widened by its residual alone lands 0.02 % inside
+    the dominant eigenvalue (a step limit that long); the 1 % margin puts it beyond."""
+    from scipy.sparse.linalg import eigs
+
+    from methods.particles.integrators import LANCZOS_MARGIN
+
+    L = _particle_operator("fo-ssph", "plate", 161, h_factor=1.1)
+    ev = eigs(L, k=3, which="LM", tol=1e-10, return_eigenvectors=False)
+    true = ev[np.argmax(np.abs(ev))]
+    lam, how, _ = dominant_eigenvalue(L)
+    assert how == "lanczos-symmetric-part"
+    assert 1.0 <= abs(lam) / abs(true) <= 1.0 + 5 * LANCZOS_MARGIN  # safe, and 1.0098 here: close
+
+
 def test_explicit_dt_above_the_limit_is_refused_unless_allowed() -> None:
     L = _laplacian_1d(50)
     s = _system(L, np.zeros(50))
