@@ -761,6 +761,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         return complex(ev[np.argmax(np.abs(ev))]), "dense", 0
     A = sparse.csr_matrix(A)
     scale = _kernel_scale(kernel) if kernel is not None else 0.0
+    AT = A.T  # scipy's products by the symmetric part: A^T by the CSC view of A (no transpose built)
+
+    def product_h(v: FloatArray) -> FloatArray:
+        w = A @ v
+        w += AT @ v
+        w *= 0.5
+        return w
     threads: contextlib.AbstractContextManager[Any]
     if scale > 0.0:  # the steps on the kernel's layout, of I + h A (h A of order one)
         from .kernels_numba import KernelLanczos
@@ -771,21 +778,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             try:
                 return KernelLanczos(kernel, h, symmetric_part=symmetric_part, work=getattr(before, "work", None))
             except ValueError:  # a symmetric part too large to lay out: products by scipy, of I + h H
-                AT = A.T
-                return _ProductLanczos(lambda v: v + (0.5 * h) * (A @ v + AT @ v), n, products_per_step=2)
+                return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2)
         threads = _threads(kernel)
-    else:  # products by scipy, of A; the symmetric part's A^T by the CSC view of A (no transpose built)
+    else:  # products by scipy, of A
         h, shift = 1.0, 0.0
-        AT = A.T
 
         def product(v: FloatArray) -> FloatArray:
             return A @ v
-
-        def product_h(v: FloatArray) -> FloatArray:
-            w = A @ v
-            w += AT @ v
-            w *= 0.5
-            return w
 
         def steps(symmetric_part: bool, before: Any = None) -> Any:
             return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part)

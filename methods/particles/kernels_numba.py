@@ -362,6 +362,29 @@ LANCZOS_CHUNK = 2048
 _LANCZOS_FLAGS = {"contract", "reassoc"}
 
 
+@numba.njit(inline="always", fastmath=_LANCZOS_FLAGS)
+def _lanczos_rows(ps, qs, fs, hh, inv_c, bc, m, d1, d2):  # pragma: no cover - compiled
+    """The product's update of ``m`` rows, ``q <- (p + hh f) inv_c - bc q`` (``f`` the rows of the
+    operator's product); returns ``(d1 + p . q_new, d2 + q_old . q_new)``, their terms added in row order."""
+    for i in range(m):
+        old = qs[i]
+        new = (ps[i] + hh * fs[i]) * inv_c - bc * old
+        qs[i] = new
+        d1 += ps[i] * new
+        d2 += old * new
+    return d1, d2
+
+
+@numba.njit(inline="always")
+def _pair_sums(part):  # pragma: no cover - compiled
+    """The partial sums ``part[j] = (d1, d2)`` added in the order of ``j``."""
+    d1 = d2 = 0.0
+    for j in range(part.shape[0]):
+        d1 += part[j, 0]
+        d2 += part[j, 1]
+    return d1, d2
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
 def csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc):  # pragma: no cover - compiled
     """``q <- (p + h L p) inv_c - bc q`` (``L`` in CSR); returns ``(p . q_new, q_old . q_new)``."""
@@ -374,17 +397,15 @@ def csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc):  # pragma: no cover 
             acc = 0.0
             for k in range(indptr[i], indptr[i + 1]):
                 acc += data[k] * p[indices[k]]
+            # (the update of _lanczos_rows, row by row: a chunk's products gathered first into an
+            # array, as it takes them, sum in another order)
             old = q[i]
             new = (p[i] + h * acc) * inv_c - bc * old
             q[i] = new
             d1 += p[i] * new
             d2 += old * new
         part[ch, 0], part[ch, 1] = d1, d2
-    d1 = d2 = 0.0
-    for ch in range(nch):
-        d1 += part[ch, 0]
-        d2 += part[ch, 1]
-    return d1, d2
+    return _pair_sums(part)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
@@ -418,24 +439,13 @@ def _combine(p, q, f, t, hh, inv_c, bc, lo, hi):  # pragma: no cover - compiled
     for ch in prange(nch):
         i0 = lo + ch * LANCZOS_CHUNK
         i1 = min(hi, i0 + LANCZOS_CHUNK)
-        ps, qs, fs = p[i0:i1], q[i0:i1], f[i0:i1]  # (views: no index wraparound tests, vectorised)
+        fs = f[i0:i1]  # (views: no index wraparound tests, vectorised)
         for g in range(t.shape[0]):
             tg = t[g, i0:i1]
             for i in range(i1 - i0):
                 fs[i] += tg[i]
-        d1 = d2 = 0.0
-        for i in range(i1 - i0):
-            old = qs[i]
-            new = (ps[i] + hh * fs[i]) * inv_c - bc * old
-            qs[i] = new
-            d1 += ps[i] * new
-            d2 += old * new
-        part[ch, 0], part[ch, 1] = d1, d2
-    d1 = d2 = 0.0
-    for ch in range(nch):
-        d1 += part[ch, 0]
-        d2 += part[ch, 1]
-    return d1, d2
+        part[ch, 0], part[ch, 1] = _lanczos_rows(p[i0:i1], q[i0:i1], fs, hh, inv_c, bc, i1 - i0, 0.0, 0.0)
+    return _pair_sums(part)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS, boundscheck=False)
@@ -454,19 +464,9 @@ def segment_lanczos(seg, groups, offs, coef, pad, h, p, q, inv_c, bc, tile, acc_
                 mt = min(step, m - t0)
                 base = pad + r0 + t0
                 _tile(acc, mt, p, base, offs, coef, k0, k1, c0, rs, t0)
-                pb, qb = p[base:base + mt], q[base:base + mt]
-                for r in range(mt):
-                    old = qb[r]
-                    new = (pb[r] + h * acc[r]) * inv_c - bc * old
-                    qb[r] = new
-                    d1 += pb[r] * new
-                    d2 += old * new
+                d1, d2 = _lanczos_rows(p[base:base + mt], q[base:base + mt], acc, h, inv_c, bc, mt, d1, d2)
         part[g, 0], part[g, 1] = d1, d2
-    d1 = d2 = 0.0
-    for g in range(ng):
-        d1 += part[g, 0]
-        d2 += part[g, 1]
-    return d1, d2
+    return _pair_sums(part)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
@@ -562,7 +562,7 @@ def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile,
     return cur, out.shape[0]
 
 
-# -- the symmetric part (L + L^T)/2 of a segment layout, as a layout of its own ------------------------
+# -- the symmetric part (L + L^T)/2 of a layout, as a layout of its own ---------------------------------
 @numba.njit(cache=True, nogil=True)
 def _pattern_classes(seg, offs, coef, rtol):  # pragma: no cover - compiled
     """A class a shared segment (-1: rows of their own): equal patterns, the same offsets and weights
