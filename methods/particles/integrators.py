@@ -559,12 +559,6 @@ class StabilityEstimate:
     seconds: float = 0.0
 
 
-def _kernel_scale(kernel: Any) -> float:
-    """The largest stored weight of a compiled operator in modulus (the scale of its diagonal)."""
-    w = kernel.data if kernel.format == "csr" else kernel.coef
-    return float(max(np.max(w), -np.min(w))) if w.size else 0.0
-
-
 def _lanczos_update_py(w: FloatArray, v: FloatArray, v_prev: FloatArray, b: float) -> tuple[float, float]:
     """The Lanczos three-term update in place, in two passes over the vectors:
     ``w <- w - b v_prev``, ``a = w . v``, ``w <- w - a v``; returns ``(a, |w|^2)``."""
@@ -649,6 +643,19 @@ class _ProductLanczos:
         """``m`` steps' rows ``(alpha, beta, orth)``."""
         return np.array([self.step() for _ in range(m)]).reshape(-1, 3)
 
+    def estimate(self, k_min: int, k_max: int, rtol: float, check: bool) -> tuple[float, float, float, float, int, bool]:
+        """The steps from the first until :func:`~.lanczos.lanczos_status` stops them (at most ``k_max``), as
+        :meth:`~.kernels_numba.KernelLanczos.estimate` takes them in one compiled call."""
+        from .lanczos import lanczos_status  # (imports numba where it is importable: not at this module's import)
+
+        ab, ends, work = np.zeros((k_max, 3)), np.zeros(4), np.empty(2 * k_max)
+        for k in range(1, k_max + 1):
+            ab[k - 1] = self.step()
+            status = lanczos_status(ab, k, k_min, rtol, check, ends, work)
+            if status:
+                return float(ends[0]), float(ends[1]), float(ends[2]), float(ends[3]), k, status != 2
+        raise AssertionError("lanczos_status stops at k_max")  # pragma: no cover
+
 
 #: the Lanczos estimate of :func:`dominant_eigenvalue`: at least ``LANCZOS_K_MIN`` steps, stopped when the lower
 #: end's residual is ``LANCZOS_RTOL`` of the Ritz values' spread. Looser is not safe: on the jittered plate at
@@ -663,11 +670,11 @@ def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k
              rtol: float = LANCZOS_RTOL) -> tuple[float, float, float, float, int, bool]:
     """The extreme Ritz values of a symmetric operator after ``k`` Lanczos steps (Golub & Van Loan,
     *Matrix Computations*, 4th ed., 10.1), with their residual norms ``|beta_k s_k|`` (Parlett,
-    *The Symmetric Eigenvalue Problem*, 13.2: an eigenvalue lies within it of the Ritz value).
-    ``steps.run(m)`` takes ``m`` steps and returns their rows ``(alpha, beta, orth)``
-    (:class:`_ProductLanczos`, or :class:`~.kernels_numba.KernelLanczos` on a compiled operator, whose
-    steps of a call are one compiled loop): two steps to the symmetry test, then to ``k_min``, then one
-    a call.
+    *The Symmetric Eigenvalue Problem*, 13.2: an eigenvalue lies within it of the Ritz value), by
+    ``steps.estimate`` (:class:`_ProductLanczos`, or :class:`~.kernels_numba.KernelLanczos` on a
+    compiled operator, whose whole estimate is one compiled call), both stopped by
+    :func:`~.lanczos.lanczos_status`, the ends of the tridiagonal matrix by
+    :func:`~.lanczos.tridiagonal_ends`.
 
     Steps until ``k >= k_min`` and the lower end's residual is at most ``rtol`` times the spread
     of the Ritz values (or ``k_max``, or an invariant subspace). With ``symmetric_check``, the
@@ -678,33 +685,7 @@ def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k
     Returns ``(theta_min, r_min, theta_max, r_max, k, symmetric)`` (``symmetric`` False: the
     check failed and the values are meaningless).
     """
-    from scipy.linalg.lapack import dstev  # the tridiagonal eigenproblem, without eigh_tridiagonal's checks
-
-    alpha: list[float] = []
-    beta: list[float] = []
-    theta = (0.0, 0.0, 0.0, 0.0)
-    k, batch = 0, (2 if symmetric_check else k_min)  # steps a compiled call: to the symmetry test, to k_min, then 1
-    while k < k_max:
-        broke = False
-        for a, b, orth in steps.run(min(batch, k_max - k)):
-            k += 1
-            if symmetric_check and k == 2 and abs(orth) > 1e-10 * (abs(alpha[0]) + beta[0]):
-                return 0.0, 0.0, 0.0, 0.0, k, False
-            alpha.append(float(a))
-            beta.append(float(b))
-            broke = b <= 1e-13 * (abs(a) + (beta[-2] if k > 1 else 0.0))
-            if broke:
-                break
-        if k >= k_min or broke or k == k_max:
-            ev, vec, info = dstev(np.array(alpha), np.array(beta[:-1]), compute_v=1)
-            if info != 0:  # LAPACK's QL iteration did not converge: scipy's checked driver instead
-                ev, vec = scipy.linalg.eigh_tridiagonal(np.array(alpha), np.array(beta[:-1]))
-            r = np.abs(beta[-1] * vec[-1, [0, -1]])
-            theta = (float(ev[0]), float(r[0]), float(ev[-1]), float(r[1]))
-            if broke or theta[1] <= rtol * float(ev[-1] - ev[0]):
-                break
-        batch = k_min - k if k < k_min else 1
-    return (*theta, k, True)
+    return steps.estimate(k_min, k_max, rtol, symmetric_check)  # type: ignore[no-any-return]
 
 
 def warm_stability(compiled: bool = True) -> None:
@@ -712,7 +693,10 @@ def warm_stability(compiled: bool = True) -> None:
     ``compiled``, its steps on the compiled kernels' layouts (about 0.3 s to load, once a process);
     call it inside a solver's ``with self.jit():`` so that this counts as JIT time, not as
     ``stability_s``."""
+    from .lanczos import lanczos_status
+
     _lanczos_update()(np.zeros(1), np.zeros(1), np.zeros(1), 0.0)
+    lanczos_status(np.ones((2, 3)), 2, 1, 0.0, False, np.zeros(4), np.zeros(4))
     if compiled and numba_available():
         from .kernels_numba import warm_lanczos
 
@@ -760,7 +744,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         ev = np.linalg.eigvals(sparse.csr_matrix(A).toarray())
         return complex(ev[np.argmax(np.abs(ev))]), "dense", 0
     A = sparse.csr_matrix(A)
-    scale = _kernel_scale(kernel) if kernel is not None else 0.0
+    scale = kernel.scale if kernel is not None else 0.0
     AT = A.T  # scipy's products by the symmetric part: A^T by the CSC view of A (no transpose built)
 
     def product_h(v: FloatArray) -> FloatArray:

@@ -47,6 +47,8 @@ import numpy.typing as npt
 from numba import prange
 from scipy import sparse
 
+from .lanczos import lanczos_status
+
 FloatArray = npt.NDArray[np.float64]
 
 #: floating-point flags of the kernels: fused multiply-add allowed (one rounding per product
@@ -530,36 +532,48 @@ def _lanczos_scalars(d1, d2, q, p, st, lo, hi, out, j):  # pragma: no cover - co
 
 
 @numba.njit(cache=True, nogil=True)
-def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, t, out):  # pragma: no cover - compiled
-    """``len(out)`` Lanczos steps (:class:`KernelLanczos`) on a CSR operator, compiled end to end; ``pq[cur]``
-    is ``p``. Returns ``(cur, steps taken)`` (fewer once a ``beta`` is zero)."""
+def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, t, ab, rule, k_min, rtol, check, ends,
+                      work):  # pragma: no cover - compiled
+    """Up to ``len(ab)`` Lanczos steps (:class:`KernelLanczos`) on a CSR operator, compiled end to end, their rows
+    ``(alpha, beta, orth)`` into ``ab``; ``pq[cur]`` is ``p``. With ``rule``, ``ab`` holds every step from the first
+    and the steps stop by :func:`~.lanczos.lanczos_status` (``k_min``, ``rtol``, ``check``; ``ends``, ``work``).
+    Returns ``(cur, steps taken, status)`` (status 1 also after a zero ``beta``)."""
     n = indptr.size - 1
-    for j in range(out.shape[0]):
+    for j in range(ab.shape[0]):
         if st[0] == 0.0:
-            return cur, j
+            return cur, j, 1
         p, q = pq[cur], pq[1 - cur]
         inv_c, bc = 1.0 / st[0], st[2] / st[1]
         if symmetric_part:
             d1, d2 = csr_lanczos_symmetric_part(indptr, indices, data, h, p, q, inv_c, bc, f, t)
         else:
             d1, d2 = csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc)
-        _lanczos_scalars(d1, d2, q, p, st, 0, n, out, j)
+        _lanczos_scalars(d1, d2, q, p, st, 0, n, ab, j)
         cur = 1 - cur
-    return cur, out.shape[0]
+        if rule:
+            status = lanczos_status(ab, j + 1, k_min, rtol, check, ends, work)
+            if status != 0:
+                return cur, j + 1, status
+    return cur, ab.shape[0], 0
 
 
 @numba.njit(cache=True, nogil=True)
-def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile, acc_size, out):  # pragma: no cover
+def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile, acc_size, ab, rule, k_min, rtol,
+                          check, ends, work):  # pragma: no cover - compiled
     """:func:`csr_lanczos_steps` with ``L`` as row segments (padded vectors; a symmetric part is a layout
     of its own, :meth:`CompiledEuler.symmetric_part`)."""
-    for j in range(out.shape[0]):
+    for j in range(ab.shape[0]):
         if st[0] == 0.0:
-            return cur, j
+            return cur, j, 1
         p, q = pq[cur], pq[1 - cur]
         d1, d2 = segment_lanczos(seg, groups, offs, coef, pad, h, p, q, 1.0 / st[0], st[2] / st[1], tile, acc_size)
-        _lanczos_scalars(d1, d2, q, p, st, pad, pad + n, out, j)
+        _lanczos_scalars(d1, d2, q, p, st, pad, pad + n, ab, j)
         cur = 1 - cur
-    return cur, out.shape[0]
+        if rule:
+            status = lanczos_status(ab, j + 1, k_min, rtol, check, ends, work)
+            if status != 0:
+                return cur, j + 1, status
+    return cur, ab.shape[0], 0
 
 
 # -- the symmetric part (L + L^T)/2 of a layout, as a layout of its own ---------------------------------
@@ -869,16 +883,32 @@ class KernelLanczos:
         self.f = np.zeros(size if self.symmetric_part else 0)
         self.t = np.zeros((2, size) if self.symmetric_part else (2, 0))
 
+    def _steps(self, ab: FloatArray, rule: bool, k_min: int = 0, rtol: float = 0.0,
+               check: bool = False) -> tuple[int, int, FloatArray]:
+        """The compiled steps into ``ab`` (see :func:`csr_lanczos_steps`): ``(steps, status, ends)``."""
+        op, ends, work = self.op, np.zeros(4), np.empty(2 * ab.shape[0])
+        if op.format == "csr":
+            self.cur, done, status = csr_lanczos_steps(op.indptr, op.indices, op.data, self.h, self.pq, self.cur,
+                                                       self.st, self.symmetric_part, self.f, self.t, ab, rule,
+                                                       k_min, rtol, check, ends, work)
+        else:
+            self.cur, done, status = segment_lanczos_steps(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n,
+                                                           self.h, self.pq, self.cur, self.st, op.tile, op.acc_size,
+                                                           ab, rule, k_min, rtol, check, ends, work)
+        return done, status, ends
+
     def run(self, m: int) -> FloatArray:
         """``m`` steps; their rows ``(alpha, beta, orth)`` (fewer rows after a zero ``beta``)."""
-        op, out = self.op, np.empty((int(m), 3))
-        if op.format == "csr":
-            self.cur, done = csr_lanczos_steps(op.indptr, op.indices, op.data, self.h, self.pq, self.cur, self.st,
-                                               self.symmetric_part, self.f, self.t, out)
-        else:
-            self.cur, done = segment_lanczos_steps(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n, self.h,
-                                                   self.pq, self.cur, self.st, op.tile, op.acc_size, out)
+        out = np.empty((int(m), 3))
+        done, _, _ = self._steps(out, False)
         return out[:done]
+
+    def estimate(self, k_min: int, k_max: int, rtol: float, check: bool) -> tuple[float, float, float, float, int, bool]:
+        """The steps from the first until :func:`~.lanczos.lanczos_status` stops them (at most ``k_max``),
+        in one compiled call: ``(theta_min, r_min, theta_max, r_max, k, symmetric)`` as
+        :func:`~.integrators._lanczos` returns them."""
+        done, status, ends = self._steps(np.empty((int(k_max), 3)), True, int(k_min), float(rtol), bool(check))
+        return float(ends[0]), float(ends[1]), float(ends[2]), float(ends[3]), done, status != 2
 
     def step(self) -> tuple[float, float, float]:
         """One step's ``(alpha, beta, orth)`` (NaN after a zero ``beta``)."""
@@ -928,6 +958,8 @@ class CompiledEuler:
         self.n = n = A.shape[0]
         self.nnz = A.nnz
         self.rtol = float(rtol)
+        #: the largest weight in modulus (the scale of the diagonal: the Lanczos steps' ``h`` is its inverse)
+        self.scale = float(np.max(np.abs(A.data), initial=0.0))
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
         self.all_offsets = offsets = np.unique(offs)
@@ -1010,6 +1042,7 @@ class CompiledEuler:
         H_seg[~own, 2:5], H_seg[~own, 5] = p_at[plan[~own, 2]], 0
         H = CompiledEuler.__new__(CompiledEuler)
         H.n, H.nnz, H.threads, H.format, H.tile, H.rtol = self.n, 0, self.threads, self.format, self.tile, self.rtol
+        H.scale = self.scale  # (an upper bound: the symmetric part's weights are means of these)
         H.seg = H_seg
         H.groups = np.searchsorted(plan[:, 3], np.arange(self.groups.size)).astype(np.int64)
         H.offsets, H.coef = offsets, weights
@@ -1039,6 +1072,7 @@ class CompiledEuler:
         else:
             H.indptr, H.indices, H.data = _csr_merge(self.indptr, self.indices, self.data, tp, ti, td)
         H.n, H.nnz, H.threads, H.format, H.rtol = self.n, int(H.data.size), self.threads, "csr", self.rtol
+        H.scale = self.scale
         H._bytes = H.data.nbytes + H.indices.nbytes + H.indptr.nbytes
         return H if H.data.nbytes <= limit else None
 
