@@ -743,13 +743,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     if n <= 64:
         ev = np.linalg.eigvals(sparse.csr_matrix(A).toarray())
         return complex(ev[np.argmax(np.abs(ev))]), "dense", 0
-    A = sparse.csr_matrix(A)
+    if getattr(A, "format", None) != "csr":  # (a CSR operator as it is: scipy's constructor checks its indices)
+        A = sparse.csr_matrix(A)
     scale = kernel.scale if kernel is not None else 0.0
-    AT = A.T  # scipy's products by the symmetric part: A^T by the CSC view of A (no transpose built)
 
-    def product_h(v: FloatArray) -> FloatArray:
+    def product_h(v: FloatArray) -> FloatArray:  # scipy's product by the symmetric part (A^T: A's CSC view)
         w = A @ v
-        w += AT @ v
+        w += A.T @ v
         w *= 0.5
         return w
     threads: contextlib.AbstractContextManager[Any]
@@ -773,11 +773,13 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         def steps(symmetric_part: bool, before: Any = None) -> Any:
             return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part)
         threads = contextlib.nullcontext()
-    how = "lanczos"
+    how, products, first = "lanczos", 0, None
     with threads:
-        first = steps(False)
-        lo, r_lo, hi, r_hi, k, symmetric = _lanczos(first, symmetric_check=True)
-        products = k
+        symmetric = not (scale > 0.0 and kernel.asymmetric())  # a sample of mirror weights that differ: no test
+        if symmetric:
+            first = steps(False)
+            lo, r_lo, hi, r_hi, k, symmetric = _lanczos(first, symmetric_check=True)
+            products = k
         if not symmetric:  # the symmetric part H = (A + A^T) / 2 (its vectors where the first run's were)
             how = "lanczos-symmetric-part"
             sym = steps(True, first)

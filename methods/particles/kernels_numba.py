@@ -576,6 +576,85 @@ def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile,
     return cur, ab.shape[0], 0
 
 
+# -- a sample of mirror pairs: a non-symmetric operator told apart without products ------------------------
+#: rows a sample of :meth:`CompiledEuler.asymmetric` checks against their mirrors, at most
+SYMMETRY_SAMPLE_ROWS = 8
+#: two mirror weights differ when they do by more than this part of the larger (the rows of a pattern class
+#: differ by round-off, 1e-13 of their weights; the plate's non-symmetric operators by 1e-3 and more)
+SYMMETRY_SAMPLE_RTOL = 1e-8
+
+
+@numba.njit(inline="always")
+def _segment_weight(seg, offs, coef, starts, i, o):  # pragma: no cover - compiled
+    """``L[i, i + o]`` of a layout in row segments (0 where not stored): the segment of row ``i`` by
+    bisection on their first rows, the offset by bisection on its offsets."""
+    t = _last_at_most(starts, 0, starts.size, i)
+    k0, k1 = seg[t, 2], seg[t, 3]
+    k = _last_at_most(offs, k0, k1, o)
+    if k < k0 or offs[k] != o:
+        return 0.0
+    rs = seg[t, 5]
+    return coef[seg[t, 4] + k - k0] if rs == 0 else coef[seg[t, 4] + (k - k0) * rs + i - seg[t, 0]]
+
+
+@numba.njit(cache=True, nogil=True)
+def segment_asymmetric(seg, offs, coef, n, rows, rtol):  # pragma: no cover - compiled
+    """Whether some ``L[i, j]`` of ``rows`` rows differs from ``L[j, i]`` by more than ``rtol`` of the larger
+    (stops at the first such pair): rows spread evenly over the segments with weights of their own, or over all
+    rows where there are none (:meth:`CompiledEuler.asymmetric`)."""
+    starts = np.ascontiguousarray(seg[:, 0])
+    pool = 0
+    for t in range(seg.shape[0]):
+        pool += seg[t, 1] if seg[t, 5] > 0 else 0
+    own = pool > 0
+    if not own:
+        pool = n
+    count = min(rows, pool)
+    t, before = 0, 0  # the segment of the pool's row at, and the pool's rows before it
+    for q in range(count):
+        at = (q * pool) // count
+        if own:
+            while seg[t, 5] == 0 or before + seg[t, 1] <= at:
+                before += seg[t, 1] if seg[t, 5] > 0 else 0
+                t += 1
+            i = seg[t, 0] + at - before
+        else:
+            i = at
+        u = _last_at_most(starts, 0, starts.size, i)
+        rs = seg[u, 5]
+        for k in range(seg[u, 2], seg[u, 3]):
+            o = offs[k]
+            if i + o < 0 or i + o >= n:
+                continue
+            w = coef[seg[u, 4] + k - seg[u, 2]] if rs == 0 else coef[seg[u, 4] + (k - seg[u, 2]) * rs + i - seg[u, 0]]
+            m = _segment_weight(seg, offs, coef, starts, i + o, -o)
+            if abs(w - m) > rtol * max(abs(w), abs(m)):
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def csr_asymmetric(indptr, indices, data, rows, rtol):  # pragma: no cover - compiled
+    """:func:`segment_asymmetric` of a CSR layout (its columns sorted in each row), the rows spread evenly."""
+    n = indptr.size - 1
+    count = min(rows, n)
+    for q in range(count):
+        i = (q * n) // count
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            lo, hi = indptr[j], indptr[j + 1]
+            while lo < hi:  # the first column of row j at least i
+                mid = (lo + hi) // 2
+                if indices[mid] < i:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            m = data[lo] if lo < indptr[j + 1] and indices[lo] == i else 0.0
+            if abs(data[k] - m) > rtol * max(abs(data[k]), abs(m)):
+                return True
+    return False
+
+
 # -- the symmetric part (L + L^T)/2 of a layout, as a layout of its own ---------------------------------
 @numba.njit(cache=True, nogil=True)
 def _pattern_classes(seg, offs, coef, rtol):  # pragma: no cover - compiled
@@ -844,6 +923,51 @@ def _csr_merge(indptr, indices, data, tp, ti, td):  # pragma: no cover - compile
     return count, hi, hd
 
 
+@numba.njit(cache=True, nogil=True)
+def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit):  # pragma: no cover - compiled
+    """:meth:`CompiledEuler.symmetric_part` of a layout in row segments in one compiled call: the symmetric
+    part's ``(seg, groups, offsets, weights, rows of their own, longest own segment)``, or empty arrays and
+    ``-1`` rows where its weights would take more than ``limit`` bytes."""
+    nu = U.size
+    cls, reps = _pattern_classes(seg, offs, coef, rtol)
+    plan = _symmetric_plan(seg, groups, cls, _clean_rows(seg, cls, U), block)
+    ns = plan.shape[0]
+    n_own, own_rows, longest = 0, 0, 0
+    for s in range(ns):
+        if plan[s, 2] < 0:
+            n_own += 1
+            own_rows += plan[s, 1]
+            longest = max(longest, plan[s, 1])
+    if 8 * nu * own_rows > limit:
+        return (np.empty((0, 6), dtype=np.int64), np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64),
+                np.empty(0), -1, 0)
+    rows = np.empty((n_own, 2), dtype=np.int64)
+    at = np.empty(n_own, dtype=np.int64)
+    j, c = 0, 0
+    for s in range(ns):
+        if plan[s, 2] < 0:
+            rows[j, 0], rows[j, 1], at[j] = plan[s, 0], plan[s, 1], c
+            c += nu * plan[s, 1]
+            j += 1
+    weights = np.empty(c + nu * reps.size)  # the own rows', then the patterns' (no copy to join them)
+    offsets = np.empty(nu * (1 + reps.size), dtype=np.int64)
+    offsets[:nu] = U
+    _symmetric_rows(seg, offs, coef, n, U, rows, at, weights)
+    p_at = _symmetrised_patterns(seg, offs, coef, reps, U, nu, c, offsets, weights)
+    H_seg = np.empty((ns, 6), dtype=np.int64)
+    j = 0
+    for s in range(ns):
+        H_seg[s, 0], H_seg[s, 1] = plan[s, 0], plan[s, 1]
+        if plan[s, 2] < 0:
+            H_seg[s, 2], H_seg[s, 3], H_seg[s, 4], H_seg[s, 5] = 0, nu, at[j], plan[s, 1]
+            j += 1
+        else:
+            r = plan[s, 2]
+            H_seg[s, 2], H_seg[s, 3], H_seg[s, 4], H_seg[s, 5] = p_at[r, 0], p_at[r, 1], p_at[r, 2], 0
+    H_groups = np.searchsorted(plan[:, 3], np.arange(groups.size))
+    return H_seg, H_groups, offsets, weights, own_rows, longest
+
+
 class KernelLanczos:
     """Lanczos steps on ``M = I + h L`` (``symmetric_part``: on ``I + h (L + L^T)/2``) by the compiled
     operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`run` takes ``m`` steps
@@ -925,6 +1049,7 @@ def warm_lanczos() -> None:
     L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
     skew = (L + sparse.csr_matrix(([0.5], ([0], [3])), shape=(n, n))).tocsr()  # a pattern not symmetric: CSR rows merged
     for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0), CompiledEuler(skew, dia_fill=0.0)):
+        op.asymmetric()
         for symmetric_part in (False, True):
             KernelLanczos(op, 0.25, symmetric_part).run(2)  # (a symmetric part: its build too)
 
@@ -963,6 +1088,8 @@ class CompiledEuler:
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
         self.all_offsets = offsets = np.unique(offs)
+        #: the offsets and their negatives, sorted (the symmetric part's)
+        self.mirrored_offsets = np.union1d(offsets, -offsets)
         self.threads = ThreadChooser()
         if not (n and offsets.size and offsets.size * n <= dia_fill * A.nnz):
             self.format = "csr"
@@ -1020,37 +1147,21 @@ class CompiledEuler:
         over ``L``'s weights. The segments stay inside the thread groups of ``L``."""
         if self.format == "csr":
             return self._csr_symmetric_part(max_bytes)
-        U = np.union1d(self.all_offsets, -self.all_offsets)
-        nu, seg = U.size, self.seg
-        cls, reps = _pattern_classes(seg, self.offsets, self.coef, self.rtol)
-        plan = _symmetric_plan(seg, self.groups, cls, _clean_rows(seg, cls, U), int(block))
-        own = plan[:, 2] < 0
-        rows = np.ascontiguousarray(plan[own, :2])
+        U = self.mirrored_offsets
         limit = 2 * self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
-        if 8 * nu * int(rows[:, 1].sum()) > limit:
+        seg, groups, offsets, weights, own_rows, longest = _symmetric_layout(
+            self.seg, self.groups, self.offsets, self.coef, self.n, self.rtol, U, int(block), limit)
+        if own_rows < 0:
             return None
-        at = np.zeros(rows.shape[0] + 1, dtype=np.int64)
-        np.cumsum(nu * rows[:, 1], out=at[1:])
-        weights = np.empty(int(at[-1]) + nu * reps.size)  # the own rows', then the patterns' (no copy to join them)
-        offsets = np.empty(nu * (1 + reps.size), dtype=np.int64)
-        offsets[:nu] = U
-        _symmetric_rows(seg, self.offsets, self.coef, self.n, U, rows, at[:-1], weights)
-        p_at = _symmetrised_patterns(seg, self.offsets, self.coef, reps, U, nu, int(at[-1]), offsets, weights)
-        H_seg = np.empty((plan.shape[0], 6), dtype=np.int64)
-        H_seg[:, :2] = plan[:, :2]
-        H_seg[own, 2], H_seg[own, 3], H_seg[own, 4], H_seg[own, 5] = 0, nu, at[:-1], rows[:, 1]
-        H_seg[~own, 2:5], H_seg[~own, 5] = p_at[plan[~own, 2]], 0
         H = CompiledEuler.__new__(CompiledEuler)
         H.n, H.nnz, H.threads, H.format, H.tile, H.rtol = self.n, 0, self.threads, self.format, self.tile, self.rtol
         H.scale = self.scale  # (an upper bound: the symmetric part's weights are means of these)
-        H.seg = H_seg
-        H.groups = np.searchsorted(plan[:, 3], np.arange(self.groups.size)).astype(np.int64)
-        H.offsets, H.coef = offsets, weights
-        H.all_offsets = U
-        H.shared_rows = int(self.n - rows[:, 1].sum())
-        H.acc_size = int(max(self.tile, rows[:, 1].max(initial=0)))
-        H.pad = int(max(U.max(), 0)) + 8
-        H.size = self.n + int(max(U.max(), 0)) + 2 * H.pad
+        H.seg, H.groups, H.offsets, H.coef = seg, groups.astype(np.int64), offsets, weights
+        H.all_offsets = H.mirrored_offsets = U
+        H.shared_rows = int(self.n - own_rows)
+        H.acc_size = int(max(self.tile, longest))
+        H.pad = int(max(U[-1], 0)) + 8
+        H.size = self.n + int(max(U[-1], 0)) + 2 * H.pad
         H._bytes = H.seg.nbytes + H.offsets.nbytes + H.coef.nbytes
         return H
 
@@ -1132,6 +1243,17 @@ class CompiledEuler:
         if self.format == "csr":
             return csr_gershgorin(self.indptr, self.indices, self.data, nt)  # type: ignore[no-any-return]
         return segment_gershgorin(self.seg, self.offsets, self.coef, self.n, nt)  # type: ignore[no-any-return]
+
+    def asymmetric(self, rows: int = SYMMETRY_SAMPLE_ROWS, rtol: float = SYMMETRY_SAMPLE_RTOL) -> bool:
+        """Whether a sample of the operator's weights shows it is not symmetric: ``rows`` rows (spread
+        evenly over the rows with weights of their own where there are such, as a lattice's near its
+        boundary, where a particle operator's asymmetry lives; else over all rows), each weight against
+        its mirror ``L[j, i]``; stops at the first pair that differs by more than ``rtol`` of the
+        larger. True is certain; False says only that the sample found none (a few microseconds,
+        where the symmetry test of :func:`~.integrators.dominant_eigenvalue` costs two products)."""
+        if self.format == "csr":
+            return bool(csr_asymmetric(self.indptr, self.indices, self.data, int(rows), float(rtol)))
+        return bool(segment_asymmetric(self.seg, self.offsets, self.coef, self.n, int(rows), float(rtol)))
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
