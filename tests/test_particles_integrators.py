@@ -234,6 +234,28 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
             assert abs(orth) > 1e-6 * (abs(a0) + b0)
 
 
+@pytest.mark.parametrize("case", ["brookshaw-2d", "brookshaw-2d-jitter", "msph-2d-jitter", "fo-ssph-3d"])
+def test_a_sample_of_mirror_weights_tells_a_non_symmetric_layout_apart(case: str) -> None:
+    """``CompiledEuler.asymmetric`` on every layout: True for the non-symmetric particle operators
+    (the estimate then skips the symmetry test's products), False for the symmetric ones, and True
+    when one weight of a symmetric operator, in a row of its own, is moved off its mirror."""
+    pytest.importorskip("numba")
+    from methods.particles.kernels_numba import CompiledEuler
+
+    name, problem, N, params = OPERATORS[case]
+    L = sparse.csr_matrix(_particle_operator(name, problem, N, **params))
+    symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
+    layouts = [CompiledEuler(L), CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)]
+    assert [k.asymmetric() for k in layouts] == [not symmetric] * 3
+    if symmetric:
+        i = L.shape[0] // 2
+        skew = L.copy()
+        skew.data[skew.indptr[i]] += 1e-6 * abs(L).max()  # beyond round-off (1e-13), far within a bound's margin
+        for kernel in (CompiledEuler(skew, stencil=False, dia_fill=100.0), CompiledEuler(skew, dia_fill=0.0)):
+            assert kernel.asymmetric(rows=L.shape[0])  # every row in the sample: the one changed among them
+            assert not kernel.asymmetric(rows=L.shape[0], rtol=1e-5)  # within that tolerance: none found
+
+
 def _banded(n: int, offsets: list[int], odd_rows: list[int], seed: int) -> sparse.csr_matrix:
     """A non-symmetric banded Toeplitz operator whose ``odd_rows`` have weights of their own."""
     rng = np.random.default_rng(seed)

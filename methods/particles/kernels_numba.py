@@ -579,8 +579,9 @@ def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile,
 # -- a sample of mirror pairs: a non-symmetric operator told apart without products ------------------------
 #: rows a sample of :meth:`CompiledEuler.asymmetric` checks against their mirrors, at most
 SYMMETRY_SAMPLE_ROWS = 8
-#: two mirror weights differ when they do by more than this part of the larger (the rows of a pattern class
-#: differ by round-off, 1e-13 of their weights; the plate's non-symmetric operators by 1e-3 and more)
+#: two mirror weights differ when they do by more than this part of the operator's largest weight (the rows of a
+#: pattern class differ by round-off, 1e-13 of it, and a kernel's tail leaves weights of 1e-30 of it that one row
+#: stores and its mirror's pattern class does not; the plate's non-symmetric operators differ by 1e-3 and more)
 SYMMETRY_SAMPLE_RTOL = 1e-8
 
 
@@ -598,8 +599,8 @@ def _segment_weight(seg, offs, coef, starts, i, o):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True, nogil=True)
-def segment_asymmetric(seg, offs, coef, n, rows, rtol):  # pragma: no cover - compiled
-    """Whether some ``L[i, j]`` of ``rows`` rows differs from ``L[j, i]`` by more than ``rtol`` of the larger
+def segment_asymmetric(seg, offs, coef, n, rows, atol):  # pragma: no cover - compiled
+    """Whether some ``L[i, j]`` of ``rows`` rows differs from ``L[j, i]`` by more than ``atol``
     (stops at the first such pair): rows spread evenly over the segments with weights of their own, or over all
     rows where there are none (:meth:`CompiledEuler.asymmetric`)."""
     starts = np.ascontiguousarray(seg[:, 0])
@@ -627,14 +628,13 @@ def segment_asymmetric(seg, offs, coef, n, rows, rtol):  # pragma: no cover - co
             if i + o < 0 or i + o >= n:
                 continue
             w = coef[seg[u, 4] + k - seg[u, 2]] if rs == 0 else coef[seg[u, 4] + (k - seg[u, 2]) * rs + i - seg[u, 0]]
-            m = _segment_weight(seg, offs, coef, starts, i + o, -o)
-            if abs(w - m) > rtol * max(abs(w), abs(m)):
+            if abs(w - _segment_weight(seg, offs, coef, starts, i + o, -o)) > atol:
                 return True
     return False
 
 
 @numba.njit(cache=True, nogil=True)
-def csr_asymmetric(indptr, indices, data, rows, rtol):  # pragma: no cover - compiled
+def csr_asymmetric(indptr, indices, data, rows, atol):  # pragma: no cover - compiled
     """:func:`segment_asymmetric` of a CSR layout (its columns sorted in each row), the rows spread evenly."""
     n = indptr.size - 1
     count = min(rows, n)
@@ -650,7 +650,7 @@ def csr_asymmetric(indptr, indices, data, rows, rtol):  # pragma: no cover - com
                 else:
                     hi = mid
             m = data[lo] if lo < indptr[j + 1] and indices[lo] == i else 0.0
-            if abs(data[k] - m) > rtol * max(abs(data[k]), abs(m)):
+            if abs(data[k] - m) > atol:
                 return True
     return False
 
@@ -1249,11 +1249,12 @@ class CompiledEuler:
         evenly over the rows with weights of their own where there are such, as a lattice's near its
         boundary, where a particle operator's asymmetry lives; else over all rows), each weight against
         its mirror ``L[j, i]``; stops at the first pair that differs by more than ``rtol`` of the
-        larger. True is certain; False says only that the sample found none (a few microseconds,
+        largest weight. True is certain; False says only that the sample found none (a few microseconds,
         where the symmetry test of :func:`~.integrators.dominant_eigenvalue` costs two products)."""
+        atol = float(rtol) * self.scale
         if self.format == "csr":
-            return bool(csr_asymmetric(self.indptr, self.indices, self.data, int(rows), float(rtol)))
-        return bool(segment_asymmetric(self.seg, self.offsets, self.coef, self.n, int(rows), float(rtol)))
+            return bool(csr_asymmetric(self.indptr, self.indices, self.data, int(rows), atol))
+        return bool(segment_asymmetric(self.seg, self.offsets, self.coef, self.n, int(rows), atol))
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
