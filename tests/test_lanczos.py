@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg.lapack import dstev
 
-from methods.particles.lanczos import lanczos_status, tridiagonal_ends
+from methods.particles.lanczos import BISECTION_RTOL, lanczos_status, tridiagonal_ends
 
 
 def _lapack_ends(alpha: np.ndarray, beta: np.ndarray, k: int) -> np.ndarray:
@@ -35,8 +35,9 @@ def test_tridiagonal_ends_are_lapacks(k: int, seed: int, scale: float, convergin
     tridiagonal_ends(alpha, beta, k, got, np.empty(2 * k))
     ref = _lapack_ends(alpha, beta, k)
     size = np.abs(alpha).max() + np.abs(beta).max()
-    # eigenvalues: a few units of round-off of the matrix's size (bisection to the last bit; dstev's QL likewise)
-    assert abs(got[0] - ref[0]) <= 1e-14 * size and abs(got[2] - ref[2]) <= 1e-14 * size
+    # eigenvalues: within the bisection's last bracket, BISECTION_RTOL of the matrix's size (dstev: round-off)
+    tol = BISECTION_RTOL * size + 1e-14 * size
+    assert abs(got[0] - ref[0]) <= tol and abs(got[2] - ref[2]) <= tol
     # residuals: dstev's vectors are accurate to round-off of a unit vector, so both agree to
     # 1e-6 relative or to 1e-13 of beta_k (a last component at round-off level either way)
     for j in (1, 3):
@@ -77,3 +78,24 @@ def test_the_stopping_rule() -> None:
     skew[1, 2] = 1e-3 * (abs(ab[0, 0]) + ab[0, 1])  # v_0 . (A v_1) off beta_0 beyond round-off
     assert lanczos_status(skew, 2, 8, 0.03, True, ends, work) == 2
     assert lanczos_status(skew, 2, 8, 0.03, False, ends, work) == 0  # not tested without the check
+
+
+def test_the_ends_from_the_step_before_give_the_ends_found_afresh() -> None:
+    """The warm start (the previous step's ends as brackets, by interlacing) of a run of steps gives the
+    ends a cold bisection finds, and a stale ``out`` that brackets nothing is not used."""
+    rng = np.random.default_rng(3)
+    ab = np.zeros((30, 3))
+    ab[:, 0], ab[:, 1] = 0.3 * rng.normal(size=30), 0.3 + 0.2 * rng.random(30)
+    ends, work = np.zeros(4), np.zeros(60)
+    for k in range(8, 31):
+        lanczos_status(ab, k, 8, 0.0, False, ends, work)  # rtol 0: never converged, the ends each step
+        cold = np.empty(4)
+        tridiagonal_ends(ab[:, 0], ab[:, 1], k, cold, work)
+        # the same bracket's end to BISECTION_RTOL of the size, the residuals through the eigenvector's end
+        assert np.allclose(ends[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL)
+        assert np.allclose(ends[[1, 3]], cold[[1, 3]], rtol=1e-6, atol=1e-9)
+    cold = np.empty(4)
+    tridiagonal_ends(ab[:, 0], ab[:, 1], 12, cold, work)
+    stale = np.array([cold[0] - 0.1, 0.0, cold[2] + 0.1, 0.0])  # outside the ends: no brackets (the Sturm count)
+    tridiagonal_ends(ab[:, 0], ab[:, 1], 12, stale, work, True)
+    assert np.allclose(stale[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL)

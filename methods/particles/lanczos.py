@@ -21,9 +21,13 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
     def _compiled(f):  # type: ignore[no-untyped-def]
         return f
 
-#: bisection halvings of an end of the spectrum: from Gershgorin's interval (at most a few times
+#: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
 BISECTIONS = 64
+#: the bisection stops where its bracket is this part of the matrix's size (the estimate is widened by 1 % of
+#: itself: an end to 1e-10 is exact for it, and the residual's last component then carries an error of about
+#: 1e-10 over the gap to the next Ritz value)
+BISECTION_RTOL = 1e-10
 
 
 @_compiled
@@ -80,7 +84,8 @@ def _last_component(alpha: np.ndarray, beta: np.ndarray, k: int, theta: float, t
 
 
 @_compiled
-def tridiagonal_ends(alpha: np.ndarray, beta: np.ndarray, k: int, out: np.ndarray, work: np.ndarray) -> None:
+def tridiagonal_ends(alpha: np.ndarray, beta: np.ndarray, k: int, out: np.ndarray, work: np.ndarray,
+                     warm: bool = False) -> None:
     r"""The extreme eigenvalues of the Lanczos matrix ``T_k`` and their residual norms, into ``out``.
 
     ``T_k`` is symmetric tridiagonal with diagonal ``alpha[:k]`` and off-diagonal ``beta[:k-1]``;
@@ -90,7 +95,10 @@ def tridiagonal_ends(alpha: np.ndarray, beta: np.ndarray, k: int, out: np.ndarra
     bisection on the Sturm count from Gershgorin's interval (Golub & Van Loan, *Matrix
     Computations*, 4th ed., 8.4.1), ``s_k`` from the pivots' derivatives
     (:func:`_last_component`): O(k) work an end and step, where LAPACK's ``dstev`` with vectors
-    costs O(k^2) and a call from Python. ``work``: at least ``2 k`` doubles.
+    costs O(k^2) and a call from Python. ``work``: at least ``2 k`` doubles. With ``warm``, ``out`` may hold
+    the ends of ``T_{k-1}``, which bound those of ``T_k`` from inside (Cauchy's interlacing: the smallest
+    eigenvalue of a leading block is at least the whole matrix's, its largest at most): each bisection
+    starts from there where the Sturm count confirms the bracket.
     """
     lo, hi, scale = math.inf, -math.inf, 0.0
     for i in range(k):
@@ -99,11 +107,17 @@ def tridiagonal_ends(alpha: np.ndarray, beta: np.ndarray, k: int, out: np.ndarra
         scale = max(scale, abs(alpha[i]) + r)
     tiny = 1e-300 + 1e-30 * scale * scale
     last = abs(beta[k - 1])
+    width = BISECTION_RTOL * scale
     for end in range(2):  # 0: the smallest eigenvalue, 1: the largest
         a, b = lo, hi
+        if warm:  # the previous end, where the Sturm count confirms it brackets this one
+            if end == 0 and lo < out[0] < hi and _negative_pivots(alpha, beta, k, out[0], tiny) >= 1:
+                b = out[0]
+            elif end == 1 and lo < out[2] < hi and _negative_pivots(alpha, beta, k, out[2], tiny) < k:
+                a = out[2]
         for _ in range(BISECTIONS):
             mid = 0.5 * (a + b)
-            if mid <= a or mid >= b:
+            if b - a <= width or mid <= a or mid >= b:
                 break
             below = _negative_pivots(alpha, beta, k, mid, tiny)
             if (below >= 1) if end == 0 else (below >= k):
@@ -134,7 +148,7 @@ def lanczos_status(ab: np.ndarray, k: int, k_min: int, rtol: float, check: bool,
     broke = b <= 1e-13 * (abs(a) + (ab[k - 2, 1] if k > 1 else 0.0))
     if not (k >= k_min or broke or k == ab.shape[0]):
         return 0
-    tridiagonal_ends(ab[:, 0], ab[:, 1], k, ends, work)
+    tridiagonal_ends(ab[:, 0], ab[:, 1], k, ends, work, k > k_min)  # (ends: T_{k-1}'s from the step before)
     if broke or k == ab.shape[0] or ends[1] <= rtol * (ends[2] - ends[0]):
         return 1
     return 0
