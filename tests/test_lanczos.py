@@ -35,8 +35,9 @@ def test_tridiagonal_ends_are_lapacks(k: int, seed: int, scale: float, convergin
     tridiagonal_ends(alpha, beta, k, got, np.empty(2 * k))
     ref = _lapack_ends(alpha, beta, k)
     size = np.abs(alpha).max() + np.abs(beta).max()
-    # eigenvalues: within the bisection's last bracket, BISECTION_RTOL of the matrix's size (dstev: round-off)
-    tol = BISECTION_RTOL * size + 1e-14 * size
+    # eigenvalues: within the bisection's last bracket, BISECTION_RTOL of the Gershgorin size max |a_i| + |b_i-1| + |b_i|
+    # (at most twice this size; dstev: round-off)
+    tol = 2 * BISECTION_RTOL * size + 1e-14 * size
     assert abs(got[0] - ref[0]) <= tol and abs(got[2] - ref[2]) <= tol
     # residuals: dstev's vectors are accurate to round-off of a unit vector, so both agree to
     # 1e-6 relative or to 1e-13 of beta_k (a last component at round-off level either way)
