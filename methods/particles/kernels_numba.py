@@ -884,6 +884,28 @@ def _csr_transpose(indptr, indices, data):  # pragma: no cover - compiled
     return tp, ti, td
 
 
+@numba.njit(cache=True, nogil=True)
+def _csr_mirror_mean(indptr, indices, data):  # pragma: no cover - compiled
+    """``(L + L^T)/2``'s weights on ``L``'s own pattern where that pattern is symmetric (a particle operator's:
+    its pairs are), else ``ok`` False: the counting sort of :func:`_csr_transpose` with ``L``'s row pointers as
+    the fill pointers (the columns' counts are then the rows'), each entry's slot checked to be its mirror
+    ``(j, i)``; no count pass and no column indices written. Returns ``(weights, ok)``."""
+    n = indptr.size - 1
+    td = np.empty(data.size)
+    fill = indptr[:n].copy()
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            slot = fill[j]
+            if slot >= indptr[j + 1] or indices[slot] != i:
+                return td, False
+            td[slot] = data[k]
+            fill[j] = slot + 1
+    for k in range(data.size):
+        td[k] = 0.5 * (td[k] + data[k])
+    return td, True
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
 def _csr_merge(indptr, indices, data, tp, ti, td):  # pragma: no cover - compiled
     """``(L + L^T)/2`` in CSR from the sorted rows of ``L`` and of ``L^T`` (:func:`_csr_transpose`), each row
@@ -1166,21 +1188,21 @@ class CompiledEuler:
         return H
 
     def _csr_symmetric_part(self, max_bytes: int | None) -> CompiledEuler | None:
-        """:meth:`symmetric_part` of a CSR layout, in CSR: ``L^T`` by a counting sort
-        (:func:`_csr_transpose`); where its pattern is ``L``'s (a particle operator's: its pairs are
-        symmetric) ``H`` keeps ``L``'s pattern arrays and only its weights are new, else the rows are
-        merged (:func:`_csr_merge`). None where the transpose and ``H`` would take more than
-        ``max_bytes`` (default: this layout's and 16 doubles a row)."""
+        """:meth:`symmetric_part` of a CSR layout, in CSR: where ``L``'s pattern is symmetric (a particle
+        operator's: its pairs are) ``H`` keeps ``L``'s pattern arrays and only its weights are new
+        (:func:`_csr_mirror_mean`, one counting-sort pass), else ``L^T`` by a counting sort
+        (:func:`_csr_transpose`) and the rows merged (:func:`_csr_merge`). None where the transpose and
+        ``H`` would take more than ``max_bytes`` (default: this layout's and 16 doubles a row)."""
         limit = self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
         if self._bytes > limit:  # the transpose alone: L's size
             return None
-        tp, ti, td = _csr_transpose(self.indptr, self.indices, self.data)
         H = CompiledEuler.__new__(CompiledEuler)
-        if np.array_equal(tp, self.indptr) and np.array_equal(ti, self.indices):
-            td += self.data
-            td *= 0.5
-            H.indptr, H.indices, H.data = self.indptr, self.indices, td
+        weights, symmetric_pattern = _csr_mirror_mean(self.indptr, self.indices, self.data)
+        if symmetric_pattern:
+            H.indptr, H.indices, H.data = self.indptr, self.indices, weights
         else:
+            del weights
+            tp, ti, td = _csr_transpose(self.indptr, self.indices, self.data)
             H.indptr, H.indices, H.data = _csr_merge(self.indptr, self.indices, self.data, tp, ti, td)
         H.n, H.nnz, H.threads, H.format, H.rtol = self.n, int(H.data.size), self.threads, "csr", self.rtol
         H.scale = self.scale
