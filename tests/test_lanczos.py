@@ -93,10 +93,10 @@ def test_the_ends_from_the_step_before_give_the_ends_found_afresh() -> None:
         cold = np.empty(4)
         tridiagonal_ends(ab[:, 0], ab[:, 1], k, cold, work)
         # the same bracket's end to BISECTION_RTOL of the size, the residuals through the eigenvector's end
-        assert np.allclose(ends[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL)
+        assert np.allclose(ends[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL + 1e-15)
         assert np.allclose(ends[[1, 3]], cold[[1, 3]], rtol=1e-6, atol=1e-9)
     cold = np.empty(4)
     tridiagonal_ends(ab[:, 0], ab[:, 1], 12, cold, work)
     stale = np.array([cold[0] - 0.1, 0.0, cold[2] + 0.1, 0.0])  # outside the ends: no brackets (the Sturm count)
     tridiagonal_ends(ab[:, 0], ab[:, 1], 12, stale, work, True)
-    assert np.allclose(stale[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL)
+    assert np.allclose(stale[[0, 2]], cold[[0, 2]], rtol=0.0, atol=4 * BISECTION_RTOL + 1e-15)

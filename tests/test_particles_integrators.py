@@ -113,9 +113,9 @@ def test_stability_estimate_bounds_the_dominant_eigenvalue(case: str) -> None:
     lam, how, _ = dominant_eigenvalue(L)
     symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
     assert how == ("lanczos" if symmetric else "lanczos-symmetric-part")
-    # safe (at least the true modulus) and close: Ritz residual 3 % of the spread, symmetric part
-    # of a non-symmetric operator up to 1.6 % beyond (measured on 41 x 41 sets)
-    assert 1.0 <= abs(lam) / abs(true) <= 1.05
+    # safe (at least the true modulus) and close: the 2 % margin, the Ritz residual up to 3 % of the spread,
+    # a non-symmetric operator's symmetric part up to 1.6 % beyond (measured on 41 x 41 sets): 1.02 * 1.03 * 1.016
+    assert 1.0 <= abs(lam) / abs(true) <= 1.067
     assert abs(true.imag) <= 0.05 * abs(true)  # a real estimate fits these (nearly real) spectra
 
 
@@ -208,7 +208,7 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
     """The compiled Lanczos steps (unnormalised vectors, two passes a step) on every layout give the
     alpha and beta of the textbook recurrence on the same matrix, I + h L or its symmetric part."""
     pytest.importorskip("numba")
-    from methods.particles.integrators import _ProductLanczos
+    from methods.particles.integrators import _ProductLanczos, start_weights
     from methods.particles.kernels_numba import CompiledEuler, KernelLanczos
 
     name, problem, N, params = OPERATORS[case]
@@ -217,7 +217,7 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
     h = 1.0 / abs(L).max()
     symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
     M = sparse.identity(n) + h * (L if symmetric else 0.5 * (L + L.T))
-    plain = _ProductLanczos(lambda v: M @ v, n)
+    plain = _ProductLanczos(lambda v: M @ v, n, weights=start_weights(L.diagonal()))  # the kernel's start
     reference = [plain.step() for _ in range(8)]
     layouts = [CompiledEuler(L), CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)]
     assert {k.format for k in layouts} >= {"dia", "csr"}  # (and "stencil" on the lattices)
@@ -354,9 +354,26 @@ def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds
     assert 1.0 <= lam.real / true <= 1.05
 
 
+@pytest.mark.parametrize("name, problem, N", [("msph", "convection-slab-1d", 300), ("cspm", "convection-slab-1d", 300),
+                                            ("so-ssph", "convection-slab-1d", 300), ("so-ssph", "disk-2d", 31)])
+def test_the_step_limit_is_within_the_true_one_where_a_uniform_start_stopped_early(name: str, problem: str,
+                                                                                   N: int) -> None:
+    """Jittered sets whose extreme mode sits at a few rows of large diagonal (the convective end, close
+    neighbours): a uniform Lanczos start stopped with the step limit up to 3.9 % beyond the true one (its
+    1 % margin included); the start weighted by the diagonal and the 2 % margin keep it within, by at
+    most 8 % (the margin, the stopping rule's residual and the symmetric part's extreme beyond the
+    eigenvalues of these non-symmetric operators: 4.8-5.6 % short here)."""
+    L = _particle_operator(name, problem, N, distribution="irregular", gamma=0.25)
+    ev = np.linalg.eigvals(L.toarray())  # (a few hundred rows: every eigenvalue)
+    assert ev.real.max() < 0.0  # a stable operator: a finite limit
+    true = min(stable_step("euler", complex(x)) for x in ev)
+    lam, _, _ = dominant_eigenvalue(L)
+    assert 0.92 * true <= stable_step("euler", lam) <= true
+
+
 def test_the_estimate_of_a_non_symmetric_operator_is_safe_with_its_margin() -> None:
     """fo-ssph on the plate at 161 x 161: the Ritz value widened by its residual alone lands 0.02 % inside
-    the dominant eigenvalue (a step limit that long); the 1 % margin puts it beyond."""
+    the dominant eigenvalue (a step limit that long); the margin puts it beyond."""
     from scipy.sparse.linalg import eigs
 
     from methods.particles.integrators import LANCZOS_MARGIN

@@ -542,7 +542,7 @@ class StabilityEstimate:
     Attributes
     ----------
     eigenvalue
-        The estimate (a bound in modulus: at least the true dominant eigenvalue's, see
+        The estimate (from beyond the true dominant eigenvalue in modulus, with a margin; see
         :func:`dominant_eigenvalue`).
     how
         ``"lanczos"`` (a symmetric operator), ``"lanczos-symmetric-part"``, ``"dense"``,
@@ -614,6 +614,26 @@ def start_vector(n: int, seed: int = 0) -> FloatArray:
     return (z >> np.uint64(11)).astype(np.float64) * 2.0**-53 - 0.5
 
 
+def start_weights(diagonal: FloatArray) -> FloatArray:
+    """The Lanczos start's weights from the operator's diagonal, ``max(|d_i| / max_j |d_j|, floor) ** power``
+    (:data:`~.lanczos.START_POWER`: the extreme mode lives near the rows of large diagonal) rounded to the
+    nearest power of two, so that a diagonal equal to round-off gives the same weights (a row of a pattern
+    class, whose compiled layout stores its class's weights); the numbers of
+    :func:`~.kernels_numba.weighted_start`. Ones for a zero diagonal."""
+    from .lanczos import START_FLOOR, START_POWER
+
+    d = np.abs(np.asarray(diagonal, dtype=np.float64))
+    big = float(d.max(initial=0.0))
+    if big == 0.0:
+        return np.ones(d.size)
+    r = np.maximum(d * (1.0 / big), START_FLOOR)
+    w = np.ones(d.size)
+    for _ in range(START_POWER):  # (products, as the compiled weights take them)
+        w *= r
+    m, e = np.frexp(w)
+    return np.ldexp(1.0, np.where(m >= math.sqrt(0.5), e, e - 1))  # type: ignore[no-any-return]
+
+
 class _ProductLanczos:
     """Lanczos steps on a symmetric ``product`` (``v -> A v``) from a random start (uniform, seeded),
     the vector updates one compiled pass pair (:func:`_lanczos_update`) on one thread. :meth:`step`
@@ -621,9 +641,11 @@ class _ProductLanczos:
     second step only, else 0)."""
 
     def __init__(self, product: Callable[[FloatArray], FloatArray], n: int, seed: int = 0,
-                 products_per_step: int = 1) -> None:
+                 products_per_step: int = 1, weights: FloatArray | None = None) -> None:
         self.product, self.update = product, _lanczos_update()
         v = start_vector(n, seed)
+        if weights is not None:  # (start_weights of the operator's diagonal)
+            v *= weights
         v *= 1.0 / math.sqrt(float(np.add.reduce(v * v)))  # no BLAS: its threads wait for a core on a busy machine
         self.v, self.v_prev, self.b, self.k = v, np.zeros(n), 0.0, 0
         self.products_per_step = products_per_step
@@ -660,10 +682,15 @@ class _ProductLanczos:
 #: the Lanczos estimate of :func:`dominant_eigenvalue`: at least ``LANCZOS_K_MIN`` steps, stopped when the lower
 #: end's residual is ``LANCZOS_RTOL`` of the Ritz values' spread. Looser is not safe: on the jittered plate at
 #: 81 x 81 (sph-brookshaw), 5 % stops after 9 steps 2 % inside the extreme eigenvalue (a mode Lanczos finds late),
-#: 3 % after 19, 2 % beyond it. The end widened by its residual is not a proof: on fo-ssph's plate operators at
-#: 161 x 161 and 321 x 321 it lands 0.02 % and 0.2 % inside the dominant eigenvalue (ARPACK), so the estimate is
-#: widened by ``LANCZOS_MARGIN`` of itself as well.
-LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.01
+#: 3 % after 19, 2 % beyond it. The end widened by its residual is not a proof (Lanczos may stop with a Ritz value
+#: near another eigenvalue before its space holds the extreme mode), so the estimate is widened by
+#: ``LANCZOS_MARGIN`` of itself as well. Measured 2026-12-22 over every particle method on ten problems (plate,
+#: composite and convection slabs, manufactured 3D, annulus, disk, L-shape, mixed Neumann, step, cube; lattice
+#: and jittered sets; six seeds each), the step limit of the estimate without the margin against the true one
+#: (the operator's own eigenvalues, ARPACK): with a uniform start at most 3.9 % too long (so-ssph, jittered
+#: convection slab), with the start weighted toward the rows of large diagonal (:func:`start_weights`) at most
+#: 1.1 % (msph there); 2 % covers that.
+LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.02
 
 
 def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k_max: int = 40,
@@ -704,36 +731,41 @@ def warm_stability(compiled: bool = True) -> None:
 
 
 def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex, str, int]:
-    r"""The dominant eigenvalue of ``A`` (largest modulus), bounded in modulus from above, and how.
+    r"""The dominant eigenvalue of ``A`` (largest modulus), estimated from beyond, and how.
 
     A few Lanczos steps (:func:`_lanczos`; 8 to 40 products, stopped when the residual is 3 %
     of the Ritz values' spread) on ``A`` when it is symmetric, else on its symmetric part
     :math:`H = (A + A^T)/2`, whose smallest eigenvalue bounds the real parts of ``A``'s
     eigenvalues from below (Bendixson 1902: :math:`\lambda(A)` lies in the numerical range,
-    whose real parts are :math:`[\lambda_{min}(H), \lambda_{max}(H)]`). The estimate is the
-    end of the Ritz values farthest from zero widened by its residual norm,
-    :math:`\theta_{min} - |\beta_k s_k|`, and by 1 % of itself (``LANCZOS_MARGIN``), taken as a
-    real eigenvalue: on the particle operators of the plate (sph-brookshaw, fo-ssph, msph, cspm;
-    2D lattice and jittered, 81 x 81 to 321 x 321) 0.8 % to 5.3 % beyond the true one (ARPACK;
-    without the margin fo-ssph's at 321 x 321 was 0.2 % inside), which the tests bound by 5 % on
-    their sets. The spectra of these diffusion
-    operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue
-    on jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler
-    limit :math:`-2x / (x^2 + y^2)` by 0.1 %).
+    whose real parts are :math:`[\lambda_{min}(H), \lambda_{max}(H)]`), from a start weighted
+    toward the rows of large diagonal (:func:`start_weights`). The estimate is the end of the
+    Ritz values farthest from zero widened by its residual norm,
+    :math:`\theta_{min} - |\beta_k s_k|`, and by 2 % of itself (``LANCZOS_MARGIN``), taken as a
+    real eigenvalue. It is not a proof (Lanczos may stop near another eigenvalue before it sees
+    the extreme mode): over every particle method on ten problems, lattice and jittered, six seeds
+    each, its Euler step limit without the margin was at most 1.1 % beyond the true one, and so
+    within it with the margin (``LANCZOS_MARGIN``'s notes); a given step is first checked against
+    Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion operators are real or nearly so
+    (imaginary parts at most 3 % of the dominant eigenvalue on jittered sets, where a real
+    estimate ``x`` in place of ``x + iy`` changes the Euler limit :math:`-2x / (x^2 + y^2)` by
+    0.1 %).
 
-    With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the Lanczos
-    steps run on the kernel's own layout (:class:`~.kernels_numba.KernelLanczos`, on
-    ``I + h A``, ``h`` its largest weight's inverse), several steps a compiled call: a step is one
-    compiled pass of the product with the step's two dot products and one orthogonalisation pass,
-    about the cost of an Euler step. On a non-symmetric ``A`` in row segments the symmetric part
-    is laid out once (:meth:`~.kernels_numba.CompiledEuler.symmetric_part`: its shared rows'
-    patterns symmetrised, the rows near other patterns with weights of their own), so that its
-    steps cost what ``A``'s do; in CSR likewise (``A^T`` by a counting sort of the columns, each
-    row merged with ``A``'s). Where that layout would take too much memory, a CSR step adds
-    ``A^T v``, scattered by each thread's share of rows into a vector of its own (2.6-2.9 Euler
-    steps a Lanczos step), and row segments take scipy's products.
-    Without it, products by scipy (``A^T``: the CSC view of ``A``, no transpose built).
-    Small operators (``n <= 64``): dense eigenvalues.
+    With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the whole
+    estimate is one compiled call on the kernel's own layout (:class:`~.kernels_numba.KernelLanczos`,
+    on ``I + h A``, ``h`` its largest weight's inverse; the stopping rule and the tridiagonal
+    matrix's ends compiled, :mod:`.lanczos`): a step is one compiled pass of the product with the
+    step's two dot products and one orthogonalisation pass, about the cost of an Euler step. A
+    sample of mirror weights (:meth:`~.kernels_numba.CompiledEuler.asymmetric`) tells most
+    non-symmetric layouts apart before any product; the others by the symmetry test of the first
+    two steps. On a non-symmetric ``A`` in row segments the symmetric part is laid out once
+    (:meth:`~.kernels_numba.CompiledEuler.symmetric_part`: its shared rows' patterns symmetrised,
+    the rows near other patterns with weights of their own), so that its steps cost what ``A``'s
+    do; in CSR likewise (on a symmetric pattern, ``L``'s own pattern with the mirror weights by
+    one counting-sort pass; else ``A^T`` by a counting sort of the columns, each row merged with
+    ``A``'s). Where that layout would take too much memory, a CSR step adds ``A^T v``, scattered
+    by each thread's share of rows into a vector of its own (2.6-2.9 Euler steps a Lanczos step),
+    and row segments take scipy's products. Without it, products by scipy (``A^T``: the CSC view
+    of ``A``, no transpose built). Small operators (``n <= 64``): dense eigenvalues.
 
     Returns ``(eigenvalue, how, products)`` (products by ``A`` or ``A^T``).
     """
@@ -762,7 +794,8 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             try:
                 return KernelLanczos(kernel, h, symmetric_part=symmetric_part, work=getattr(before, "work", None))
             except ValueError:  # a symmetric part too large to lay out: products by scipy, of I + h H
-                return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2)
+                return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2,
+                                       weights=start_weights(A.diagonal()))
         threads = _threads(kernel)
     else:  # products by scipy, of A
         h, shift = 1.0, 0.0
@@ -771,7 +804,8 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             return A @ v
 
         def steps(symmetric_part: bool, before: Any = None) -> Any:
-            return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part)
+            return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part,
+                                   weights=start_weights(A.diagonal()))
         threads = contextlib.nullcontext()
     how, products, first = "lanczos", 0, None
     with threads:

@@ -21,13 +21,22 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
     def _compiled(f):  # type: ignore[no-untyped-def]
         return f
 
+#: the Lanczos start is a uniform random vector times ``max(|L_ii| / max_j |L_jj|, START_FLOOR) ** START_POWER``
+#: (rounded to a power of two): the dominant eigenvalue of a diffusion operator is at least its largest diagonal in
+#: modulus (the Rayleigh quotient of a unit vector) and its mode lives near the rows of large diagonal (a boundary
+#: row's convective term, close neighbours on a jittered set), where a uniform start has little weight. Measured
+#: over every particle method on ten problems (see ``LANCZOS_MARGIN`` in :mod:`.integrators`): the step limit
+#: without the margin at most 3.9 % too long with the uniform start, 1.1 % with this one, and fewer steps on the
+#: jittered sets (4972 against 5195 in all; sph-brookshaw on the jittered plate at 81 x 81: 19 -> 12). Powers of
+#: 8 take fewer steps still but are less safe (2.9 % too long on the jittered composite slab)
+START_POWER, START_FLOOR = 4, 1e-3
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
 BISECTIONS = 64
-#: the bisection stops where its bracket is this part of the matrix's size (the estimate is widened by 1 % of
-#: itself: an end to 1e-10 is exact for it, and the residual's last component then carries an error of about
-#: 1e-10 over the gap to the next Ritz value)
-BISECTION_RTOL = 1e-10
+#: the bisection stops where its bracket is this part of the matrix's size: the last bits, so that the
+#: estimates of one operator by the compiled steps (on I + h L) and by scipy's (on L) agree to round-off, as
+#: a run's step does not depend on its back end
+BISECTION_RTOL = 4e-16
 
 
 @_compiled
