@@ -689,7 +689,7 @@ class _ProductLanczos:
 #: and jittered sets; six seeds each), the step limit of the estimate without the margin against the true one
 #: (the operator's own eigenvalues, ARPACK): with a uniform start at most 3.9 % too long (so-ssph, jittered
 #: convection slab), with the start weighted toward the rows of large diagonal (:func:`start_weights`) at most
-#: 1.1 % (msph there); 2 % covers that.
+#: 0.9 % (msph there); 2 % covers that (``benchmarks/survey_stability_estimate.py``).
 LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.02
 
 
@@ -743,7 +743,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     :math:`\theta_{min} - |\beta_k s_k|`, and by 2 % of itself (``LANCZOS_MARGIN``), taken as a
     real eigenvalue. It is not a proof (Lanczos may stop near another eigenvalue before it sees
     the extreme mode): over every particle method on ten problems, lattice and jittered, six seeds
-    each, its Euler step limit without the margin was at most 1.1 % beyond the true one, and so
+    each, its Euler step limit without the margin was at most 0.9 % beyond the true one, and so
     within it with the margin (``LANCZOS_MARGIN``'s notes); a given step is first checked against
     Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion operators are real or nearly so
     (imaginary parts at most 3 % of the dominant eigenvalue on jittered sets, where a real

@@ -26,9 +26,9 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
 #: modulus (the Rayleigh quotient of a unit vector) and its mode lives near the rows of large diagonal (a boundary
 #: row's convective term, close neighbours on a jittered set), where a uniform start has little weight. Measured
 #: over every particle method on ten problems (see ``LANCZOS_MARGIN`` in :mod:`.integrators`): the step limit
-#: without the margin at most 3.9 % too long with the uniform start, 1.1 % with this one, and fewer steps on the
-#: jittered sets (4972 against 5195 in all; sph-brookshaw on the jittered plate at 81 x 81: 19 -> 12). Powers of
-#: 8 take fewer steps still but are less safe (2.9 % too long on the jittered composite slab)
+#: without the margin at most 3.9 % too long with the uniform start, 0.9 % with this one, and fewer steps on the
+#: jittered sets (sph-brookshaw on the jittered plate at 81 x 81: 19 -> 12). A power of 8 takes fewer steps still
+#: but is less safe (2.9 % too long on the jittered composite slab)
 START_POWER, START_FLOOR = 4, 1e-3
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
