@@ -8,7 +8,7 @@ eigenvalues (ARPACK). Prints, per case and start, the mean number of steps and t
 ``dt_estimate / dt_true`` (above 1: the step limit too long by that much without the margin), and at
 the end the margin each start needs. Not run by ``make bench`` (about a minute on 2 cores):
 ``python benchmarks/survey_stability_estimate.py``. Measured 2026-12-22: the uniform start needs
-3.9 % (so-ssph on the jittered convection slab), the weighted one 0.9 % (msph there); the estimate's
+3.9 % (so-ssph on the jittered convection slab), the weighted one 1.1 % (msph there); the estimate's
 margin (``LANCZOS_MARGIN``) is 2 %.
 """
 
@@ -74,7 +74,7 @@ def main() -> None:
                     continue  # an operator with growing modes: no limit to compare
                 true = min(stable_step("euler", complex(x)) for x in lam)
                 row = []
-                for start, weights in (("uniform", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal()))):
+                for start, weights in (("uniform", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal(), abs(L).max()))):
                     ratios, steps = [], []
                     for seed in SEEDS:
                         k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights)

@@ -217,7 +217,7 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
     h = 1.0 / abs(L).max()
     symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
     M = sparse.identity(n) + h * (L if symmetric else 0.5 * (L + L.T))
-    plain = _ProductLanczos(lambda v: M @ v, n, weights=start_weights(L.diagonal()))  # the kernel's start
+    plain = _ProductLanczos(lambda v: M @ v, n, weights=start_weights(L.diagonal(), abs(L).max()))  # the kernel's
     reference = [plain.step() for _ in range(8)]
     layouts = [CompiledEuler(L), CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)]
     assert {k.format for k in layouts} >= {"dia", "csr"}  # (and "stencil" on the lattices)

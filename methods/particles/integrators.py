@@ -594,6 +594,11 @@ def _lanczos_update() -> Callable[[FloatArray, FloatArray, FloatArray, float], t
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(_lanczos_update_py)  # type: ignore[no-any-return]
 
 
+def _largest(A: sparse.spmatrix) -> float:
+    """The largest stored weight of ``A`` in modulus (a compiled layout's ``scale``)."""
+    return float(np.max(np.abs(A.data), initial=0.0))
+
+
 def start_vector(n: int, seed: int = 0) -> FloatArray:
     """The Lanczos start: ``u_i - 1/2``, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
     (Steele, Lea & Flood 2014), compiled when numba is importable
@@ -614,24 +619,22 @@ def start_vector(n: int, seed: int = 0) -> FloatArray:
     return (z >> np.uint64(11)).astype(np.float64) * 2.0**-53 - 0.5
 
 
-def start_weights(diagonal: FloatArray) -> FloatArray:
-    """The Lanczos start's weights from the operator's diagonal, ``max(|d_i| / max_j |d_j|, floor) ** power``
-    (:data:`~.lanczos.START_POWER`: the extreme mode lives near the rows of large diagonal) rounded to the
-    nearest power of two, so that a diagonal equal to round-off gives the same weights (a row of a pattern
-    class, whose compiled layout stores its class's weights); the numbers of
-    :func:`~.kernels_numba.weighted_start`. Ones for a zero diagonal."""
-    from .lanczos import START_FLOOR, START_POWER
+def start_weights(diagonal: FloatArray, scale: float) -> FloatArray:
+    """The Lanczos start's weights from the operator's diagonal and its largest weight in modulus ``scale``,
+    ``(max(round(levels |d_i| / scale), 1) / levels) ** power`` (:data:`~.lanczos.START_POWER`: the extreme mode
+    lives near the rows of large diagonal; the level rounded, so that diagonals equal to round-off weigh the same,
+    as the compiled layout's pattern classes store one of them), the numbers of
+    :func:`~.kernels_numba.segment_start`. Ones where ``scale`` is zero."""
+    from .lanczos import START_LEVELS, START_POWER
 
     d = np.abs(np.asarray(diagonal, dtype=np.float64))
-    big = float(d.max(initial=0.0))
-    if big == 0.0:
+    if not scale > 0.0:
         return np.ones(d.size)
-    r = np.maximum(d * (1.0 / big), START_FLOOR)
+    q = np.maximum(np.floor(float(START_LEVELS) * (d * (1.0 / scale)) + 0.5), 1.0) * (1.0 / float(START_LEVELS))
     w = np.ones(d.size)
     for _ in range(START_POWER):  # (products, as the compiled weights take them)
-        w *= r
-    m, e = np.frexp(w)
-    return np.ldexp(1.0, np.where(m >= math.sqrt(0.5), e, e - 1))  # type: ignore[no-any-return]
+        w *= q
+    return w
 
 
 class _ProductLanczos:
@@ -689,7 +692,7 @@ class _ProductLanczos:
 #: and jittered sets; six seeds each), the step limit of the estimate without the margin against the true one
 #: (the operator's own eigenvalues, ARPACK): with a uniform start at most 3.9 % too long (so-ssph, jittered
 #: convection slab), with the start weighted toward the rows of large diagonal (:func:`start_weights`) at most
-#: 0.9 % (msph there); 2 % covers that (``benchmarks/survey_stability_estimate.py``).
+#: 1.1 % (msph there); 2 % covers that (``benchmarks/survey_stability_estimate.py``).
 LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.02
 
 
@@ -743,7 +746,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     :math:`\theta_{min} - |\beta_k s_k|`, and by 2 % of itself (``LANCZOS_MARGIN``), taken as a
     real eigenvalue. It is not a proof (Lanczos may stop near another eigenvalue before it sees
     the extreme mode): over every particle method on ten problems, lattice and jittered, six seeds
-    each, its Euler step limit without the margin was at most 0.9 % beyond the true one, and so
+    each, its Euler step limit without the margin was at most 1.1 % beyond the true one, and so
     within it with the margin (``LANCZOS_MARGIN``'s notes); a given step is first checked against
     Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion operators are real or nearly so
     (imaginary parts at most 3 % of the dominant eigenvalue on jittered sets, where a real
@@ -795,7 +798,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
                 return KernelLanczos(kernel, h, symmetric_part=symmetric_part, work=getattr(before, "work", None))
             except ValueError:  # a symmetric part too large to lay out: products by scipy, of I + h H
                 return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2,
-                                       weights=start_weights(A.diagonal()))
+                                       weights=start_weights(A.diagonal(), _largest(A)))
         threads = _threads(kernel)
     else:  # products by scipy, of A
         h, shift = 1.0, 0.0
@@ -805,7 +808,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
 
         def steps(symmetric_part: bool, before: Any = None) -> Any:
             return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part,
-                                   weights=start_weights(A.diagonal()))
+                                   weights=start_weights(A.diagonal(), _largest(A)))
         threads = contextlib.nullcontext()
     how, products, first = "lanczos", 0, None
     with threads:

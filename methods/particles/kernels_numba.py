@@ -47,7 +47,7 @@ import numpy.typing as npt
 from numba import prange
 from scipy import sparse
 
-from .lanczos import START_FLOOR, START_POWER, lanczos_status
+from .lanczos import START_LEVELS, START_POWER, lanczos_status
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -496,10 +496,6 @@ def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
 _GOLDEN, _MIX1, _MIX2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
 
 
-#: the rounding of a start weight to the nearest power of two: up from this mantissa
-_SQRT_HALF = math.sqrt(0.5)
-
-
 @numba.njit(inline="always")
 def _uniform(s0, i):  # pragma: no cover - compiled
     """``u_i - 1/2``, ``u_i`` uniform in ``[0, 1)``: splitmix64 of ``s0 + (i + 1) * golden``."""
@@ -530,67 +526,67 @@ def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
     return ss
 
 
+@numba.njit(inline="always")
+def _start_weight(d, inv_scale, levels, power):  # pragma: no cover - compiled
+    """The start's weight of a row of diagonal ``d``: ``(max(round(levels |d| / scale), 1) / levels) ** power``
+    (:func:`~.integrators.start_weights`, the same operations)."""
+    q = max(float(int(levels * (abs(d) * inv_scale) + 0.5)), 1.0) * (1.0 / levels)  # (truncation: a positive's floor)
+    w = 1.0
+    for _ in range(power):  # (an integer power: products, not pow)
+        w *= q
+    return w
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
-def weighted_start(out, lo, n, seed, d, d_max, power, floor):  # pragma: no cover - compiled
-    """:func:`start_vector` times the weights ``max(|d_i| / d_max, floor) ** power`` rounded to a power of two
-    (``power`` an integer, ``d`` the operator's diagonal: :func:`~.integrators.start_weights`, the same numbers);
-    returns the sum of squares."""
+def segment_start(seg, offs, coef, out, pad, seed, inv_scale, levels, power):  # pragma: no cover - compiled
+    """:func:`start_vector` of a layout in row segments (into the padded ``out``) times each row's weight from its
+    diagonal (:func:`_start_weight`), a segment at a time; returns the sum of squares (the segments' in order)."""
+    ns = seg.shape[0]
+    part = np.zeros(ns)
+    s0 = np.uint64(seed) * _MIX2
+    for s in prange(ns):
+        r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
+        k = _last_at_most(offs, k0, k1, 0)
+        ss = 0.0
+        if k >= k0 and offs[k] == 0 and rs != 0:  # rows of their own: a weight a row
+            ds = coef[c0 + (k - k0) * rs:]
+            for r in range(m):
+                x = _uniform(s0, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
+                out[pad + r0 + r] = x
+                ss += x * x
+        else:  # a shared pattern's diagonal, or none
+            w = _start_weight(coef[c0 + k - k0] if k >= k0 and offs[k] == 0 else 0.0, inv_scale, levels, power)
+            for r in range(m):
+                x = _uniform(s0, r0 + r) * w
+                out[pad + r0 + r] = x
+                ss += x * x
+        part[s] = ss
+    ss = 0.0
+    for s in range(ns):
+        ss += part[s]
+    return ss
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def csr_start(indptr, indices, data, out, seed, inv_scale, levels, power):  # pragma: no cover - compiled
+    """:func:`segment_start` of a CSR layout (its columns sorted in each row: the diagonal by bisection)."""
+    n = indptr.size - 1
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros(nch)
     s0 = np.uint64(seed) * _MIX2
-    inv = 1.0 / d_max if d_max > 0.0 else 0.0
     for ch in prange(nch):
         ss = 0.0
         for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
-            r = max(abs(d[i]) * inv, floor)
-            w = 1.0
-            for _ in range(power):  # (an integer power: products, not pow)
-                w *= r
-            m, e = math.frexp(w)  # the nearest power of two (as start_weights rounds it)
-            x = _uniform(s0, i) * math.ldexp(1.0, e if m >= _SQRT_HALF else e - 1)
-            out[lo + i] = x
+            k = _last_at_most(indices, indptr[i], indptr[i + 1], i)
+            d = data[k] if k >= indptr[i] and indices[k] == i else 0.0
+            x = _uniform(s0, i) * _start_weight(d, inv_scale, levels, power)
+            out[i] = x
             ss += x * x
         part[ch] = ss
     ss = 0.0
     for ch in range(nch):
         ss += part[ch]
     return ss
-
-
-@numba.njit(parallel=True, cache=True, nogil=True)
-def segment_diagonal(seg, offs, coef, n):  # pragma: no cover - compiled
-    """The diagonal ``L[i, i]`` of a layout in row segments (zero where not stored) and its largest modulus."""
-    d = np.zeros(n)
-    for s in prange(seg.shape[0]):
-        r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
-        k = _last_at_most(offs, k0, k1, 0)
-        if k >= k0 and offs[k] == 0:
-            if rs == 0:
-                w = coef[c0 + k - k0]
-                for r in range(m):
-                    d[r0 + r] = w
-            else:
-                for r in range(m):
-                    d[r0 + r] = coef[c0 + (k - k0) * rs + r]
-    big = 0.0
-    for i in range(n):
-        big = max(big, abs(d[i]))
-    return d, big
-
-
-@numba.njit(parallel=True, cache=True, nogil=True)
-def csr_diagonal(indptr, indices, data):  # pragma: no cover - compiled
-    """:func:`segment_diagonal` of a CSR layout (its columns sorted in each row)."""
-    n = indptr.size - 1
-    d = np.zeros(n)
-    for i in prange(n):
-        k = _last_at_most(indices, indptr[i], indptr[i + 1], i)
-        if k >= indptr[i] and indices[k] == i:
-            d[i] = data[k]
-    big = 0.0
-    for i in range(n):
-        big = max(big, abs(d[i]))
-    return d, big
 
 
 @numba.njit(inline="always")
@@ -1098,8 +1094,12 @@ class KernelLanczos:
         self.pq, self.cur = self.work[:2 * size].reshape(2, size), 0  # p = pq[cur], q the other
         # a uniform start (as good as a normal one, and cheaper) weighted toward the rows of large diagonal
         # (:func:`~.integrators.start_weights`)
-        d, d_max = op.diagonal()
-        ss = weighted_start(self.pq[0], lo, op.n, seed, d, d_max, int(START_POWER), START_FLOOR)
+        inv = 1.0 / op.scale if op.scale > 0.0 else 0.0
+        if op.format == "csr":
+            ss = csr_start(op.indptr, op.indices, op.data, self.pq[0], seed, inv, float(START_LEVELS), int(START_POWER))
+        else:
+            ss = segment_start(op.seg, op.offsets, op.coef, self.pq[0], lo, seed, inv, float(START_LEVELS),
+                               int(START_POWER))
         self.st = np.array([math.sqrt(ss), 1.0, 0.0])  # (c, c_prev, b)
         # CSR's symmetric part: L p, and L^T p in parts, one a share of rows
         self.f = np.zeros(size if self.symmetric_part else 0)
@@ -1353,12 +1353,6 @@ class CompiledEuler:
         if self.format == "csr":
             return bool(csr_asymmetric(self.indptr, self.indices, self.data, int(rows), atol))
         return bool(segment_asymmetric(self.seg, self.offsets, self.coef, self.n, int(rows), atol))
-
-    def diagonal(self) -> tuple[FloatArray, float]:
-        """The diagonal ``L[i, i]`` from the layout (a pass over ``n``) and its largest modulus."""
-        if self.format == "csr":
-            return csr_diagonal(self.indptr, self.indices, self.data)  # type: ignore[no-any-return]
-        return segment_diagonal(self.seg, self.offsets, self.coef, self.n)  # type: ignore[no-any-return]
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
