@@ -10,9 +10,10 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    their operators have eigenvalues of positive real part there), msph's also in CSR (as the kernel
    stores a set whose order leaves too many offsets), best of 5, alternately with
    20 steps of the numba kernel (best of 5).
-   Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: on a
-   non-symmetric operator in row segments its symmetric part laid out once, then Lanczos steps that
-   cost what Euler steps do). Its growth against the unknowns (at most linear).
+   Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: one
+   compiled call; a non-symmetric operator told apart by a sample of mirror weights, its symmetric
+   part laid out once, then Lanczos steps that cost about what Euler steps do). Its growth against
+   the unknowns (at most linear). How safe the estimate is: ``survey_stability_estimate.py``.
 2. **Time-dependent data** against constant data, 81 x 81, 10^4 steps of ``fo-ssph``'s plate
    operator: the same affine part, once constant, once as a function of ``t`` given at many
    times at once (``SemiDiscrete.affine_at``: rows for a whole output interval), once as
@@ -78,7 +79,7 @@ def stability() -> None:
     from methods.particles.integrators import compiled_euler, stability_estimate, stable_step
 
     print("\n1. stability check against 20 explicit steps, plate: a given dt (Gershgorin bound first) and dt unset "
-          "(Lanczos bound of the dominant eigenvalue)")
+          "(the Lanczos estimate of the dominant eigenvalue, one compiled call)")
     cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321, 641, 1001)]
     cases += [(name, 161, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
     cases += [("msph", 161, {"distribution": "irregular", "gamma": 0.25, "csr": True})]  # as an unordered set's
