@@ -664,10 +664,6 @@ class _ProductLanczos:
         self.v_prev, self.v = self.v, w
         return a, b, orth
 
-    def run(self, m: int) -> FloatArray:
-        """``m`` steps' rows ``(alpha, beta, orth)``."""
-        return np.array([self.step() for _ in range(m)]).reshape(-1, 3)
-
     def estimate(self, k_min: int, k_max: int, rtol: float, check: bool) -> tuple[float, float, float, float, int, bool]:
         """The steps from the first until :func:`~.lanczos.lanczos_status` stops them (at most ``k_max``), as
         :meth:`~.kernels_numba.KernelLanczos.estimate` takes them in one compiled call."""
@@ -748,10 +744,10 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     the extreme mode): over every particle method on ten problems, lattice and jittered, six seeds
     each, its Euler step limit without the margin was at most 1.1 % beyond the true one, and so
     within it with the margin (``LANCZOS_MARGIN``'s notes); a given step is first checked against
-    Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion operators are real or nearly so
-    (imaginary parts at most 3 % of the dominant eigenvalue on jittered sets, where a real
-    estimate ``x`` in place of ``x + iy`` changes the Euler limit :math:`-2x / (x^2 + y^2)` by
-    0.1 %).
+    Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion
+    operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue on
+    jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler limit
+    :math:`-2x / (x^2 + y^2)` by 0.1 %).
 
     With ``kernel`` (the system's :class:`~.kernels_numba.CompiledEuler` of ``A``), the whole
     estimate is one compiled call on the kernel's own layout (:class:`~.kernels_numba.KernelLanczos`,
@@ -782,6 +778,10 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         A = sparse.csr_matrix(A)
     scale = kernel.scale if kernel is not None else 0.0
 
+    @functools.cache
+    def weights() -> FloatArray:  # the start's weights for scipy's products (once, where they are used)
+        return start_weights(A.diagonal(), _largest(A))
+
     def product_h(v: FloatArray) -> FloatArray:  # scipy's product by the symmetric part (A^T: A's CSC view)
         w = A @ v
         w += A.T @ v
@@ -797,8 +797,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
             try:
                 return KernelLanczos(kernel, h, symmetric_part=symmetric_part, work=getattr(before, "work", None))
             except ValueError:  # a symmetric part too large to lay out: products by scipy, of I + h H
-                return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2,
-                                       weights=start_weights(A.diagonal(), _largest(A)))
+                return _ProductLanczos(lambda v: v + h * product_h(v), n, products_per_step=2, weights=weights())
         threads = _threads(kernel)
     else:  # products by scipy, of A
         h, shift = 1.0, 0.0
@@ -808,7 +807,7 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
 
         def steps(symmetric_part: bool, before: Any = None) -> Any:
             return _ProductLanczos(product_h if symmetric_part else product, n, products_per_step=1 + symmetric_part,
-                                   weights=start_weights(A.diagonal(), _largest(A)))
+                                   weights=weights())
         threads = contextlib.nullcontext()
     how, products, first = "lanczos", 0, None
     with threads:

@@ -387,6 +387,15 @@ def _pair_sums(part):  # pragma: no cover - compiled
     return d1, d2
 
 
+@numba.njit(inline="always")
+def _ordered_sum(part):  # pragma: no cover - compiled
+    """The partial sums ``part[j]`` added in the order of ``j`` (a pass's sums do not depend on the thread count)."""
+    ss = 0.0
+    for j in range(part.shape[0]):
+        ss += part[j]
+    return ss
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
 def csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc):  # pragma: no cover - compiled
     """``q <- (p + h L p) inv_c - bc q`` (``L`` in CSR); returns ``(p . q_new, q_old . q_new)``."""
@@ -486,10 +495,7 @@ def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
             qs[i] = x
             ss += x * x
         part[ch] = ss
-    ss = 0.0
-    for ch in range(nch):
-        ss += part[ch]
-    return ss
+    return _ordered_sum(part)
 
 
 #: the start vector's generator (splitmix64, Steele, Lea & Flood 2014): a hash of the index and seed
@@ -520,10 +526,7 @@ def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
             out[lo + i] = x
             ss += x * x
         part[ch] = ss
-    ss = 0.0
-    for ch in range(nch):
-        ss += part[ch]
-    return ss
+    return _ordered_sum(part)
 
 
 @numba.njit(inline="always")
@@ -561,10 +564,7 @@ def segment_start(seg, offs, coef, out, pad, seed, inv_scale, levels, power):  #
                 out[pad + r0 + r] = x
                 ss += x * x
         part[s] = ss
-    ss = 0.0
-    for s in range(ns):
-        ss += part[s]
-    return ss
+    return _ordered_sum(part)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
@@ -583,10 +583,7 @@ def csr_start(indptr, indices, data, out, seed, inv_scale, levels, power):  # pr
             out[i] = x
             ss += x * x
         part[ch] = ss
-    ss = 0.0
-    for ch in range(nch):
-        ss += part[ch]
-    return ss
+    return _ordered_sum(part)
 
 
 @numba.njit(inline="always")
