@@ -23,8 +23,9 @@ run-all: $(STAMP)
 quick: $(STAMP)
 	$(BIN)/heatbench run-all --quick --out reports/quick
 
+# one worker process a core (pytest-xdist), each test module on one worker (its module fixtures built once)
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadscope
 
 # headless Chromium for tests/test_html.py (Debian's chromium package), installed when missing and apt-get can;
 # otherwise that test skips and says why
