@@ -7,13 +7,17 @@ of large diagonal, six seeds), without the margin; the true limit from the opera
 eigenvalues (ARPACK). Prints, per case and start, the mean number of steps and the largest ratio
 ``dt_estimate / dt_true`` (above 1: the step limit too long by that much without the margin), and at
 the end the margin each start needs. Not run by ``make bench`` (about a minute on 2 cores):
-``python benchmarks/survey_stability_estimate.py``. Measured 2026-12-22: the uniform start needs
+``python benchmarks/survey_stability_estimate.py [--k-min K] [--rtol R]`` (the stopping rule's
+least steps and tolerance; default the estimate's own). Measured 2026-12-22: the uniform start needs
 3.9 % (so-ssph on the jittered convection slab), the weighted one 1.1 % (msph there); the estimate's
-margin (``LANCZOS_MARGIN``) is 2 %.
+margin (``LANCZOS_MARGIN``) is 2 %. Looser rules need more than that (weighted start):
+``--k-min 6`` (or 5) 4.1 % (so-ssph, jittered convection slab), ``--rtol 0.035`` or ``0.04`` 3.5 %
+(the same), ``--rtol 0.045`` 5.3 % (so-ssph, jittered annulus), for 0.7-1.5 fewer steps on average.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import warnings
 from pathlib import Path
@@ -34,9 +38,10 @@ METHODS = ("sph-brookshaw", "fo-ssph", "msph", "cspm", "sph", "so-ssph")
 SEEDS = range(6)
 
 
-def lanczos_end(H: sparse.csr_matrix, v0: np.ndarray, k_max: int = 40) -> tuple[int, float]:
-    """Plain Lanczos on ``H`` from ``v0`` stopped by the estimate's rule: ``(steps, end widened by its
-    residual)`` (no margin)."""
+def lanczos_end(H: sparse.csr_matrix, v0: np.ndarray, k_max: int = 40, k_min: int = LANCZOS_K_MIN,
+                rtol: float = LANCZOS_RTOL) -> tuple[int, float]:
+    """Plain Lanczos on ``H`` from ``v0`` stopped by the estimate's rule (at least ``k_min`` steps, then the
+    residual within ``rtol`` of the spread): ``(steps, end widened by its residual)`` (no margin)."""
     v, vp, b = v0 / np.linalg.norm(v0), np.zeros(H.shape[0]), 0.0
     ab, ends, work = np.zeros((k_max, 3)), np.zeros(4), np.zeros(2 * k_max)
     for k in range(1, k_max + 1):
@@ -45,7 +50,7 @@ def lanczos_end(H: sparse.csr_matrix, v0: np.ndarray, k_max: int = 40) -> tuple[
         w -= a * v
         b = float(np.linalg.norm(w))
         ab[k - 1] = a, b, 0.0
-        if lanczos_status(ab, k, LANCZOS_K_MIN, LANCZOS_RTOL, False, ends, work):
+        if lanczos_status(ab, k, k_min, rtol, False, ends, work):
             lo, hi = ends[0] - ends[1], ends[2] + ends[3]
             return k, float(lo if abs(lo) >= abs(hi) else hi)
         vp, v = v, w / b
@@ -53,6 +58,12 @@ def lanczos_end(H: sparse.csr_matrix, v0: np.ndarray, k_max: int = 40) -> tuple[
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--k-min", type=int, default=LANCZOS_K_MIN, help="the rule's least steps (default %(default)s)")
+    parser.add_argument("--rtol", type=float, default=LANCZOS_RTOL, help="the rule's tolerance (default %(default)s)")
+    args = parser.parse_args()
+    if args.k_min < 1 or not 0.0 < args.rtol < 1.0:
+        parser.error(f"--k-min {args.k_min!r} must be at least 1 and --rtol {args.rtol!r} in (0, 1)")
     warnings.filterwarnings("ignore")
     need = {"uniform": 0.0, "weighted": 0.0}
     for problem, N in PROBLEMS:
@@ -77,7 +88,7 @@ def main() -> None:
                 for start, weights in (("uniform", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal(), abs(L).max()))):
                     ratios, steps = [], []
                     for seed in SEEDS:
-                        k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights)
+                        k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights, k_min=args.k_min, rtol=args.rtol)
                         ratios.append(stable_step("euler", complex(end, 0.0)) / true)
                         steps.append(k)
                     need[start] = max(need[start], max(ratios) - 1.0)
