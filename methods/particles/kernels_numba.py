@@ -1136,14 +1136,19 @@ class KernelLanczos:
 
 
 @functools.cache
-def warm_lanczos() -> None:
-    """Compile (or load from the cache), once a process, the Lanczos kernels of both layouts and the builds of their
-    symmetric parts, by steps of each kind on tiny operators of the same argument types (a 1D Laplacian as row segments
-    and as CSR, and one with an entry off its mirror in CSR)."""
+def warm_lanczos(layouts: tuple[str, ...] = ("segments", "csr")) -> None:
+    """Compile (or load from the cache), once a process, the Lanczos kernels of the ``layouts`` (row ``"segments"``,
+    ``"csr"``) and the builds of their symmetric parts, by steps of each kind on tiny operators of the same argument
+    types (a 1D Laplacian as row segments and as CSR, and one with an entry off its mirror in CSR)."""
+    unknown = set(layouts) - {"segments", "csr"}
+    if unknown:
+        raise ValueError(f"warm_lanczos: unknown layouts {sorted(unknown)!r} (row 'segments', 'csr')")
     n = 40
     L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
     skew = (L + sparse.csr_matrix(([0.5], ([0], [3])), shape=(n, n))).tocsr()  # a pattern not symmetric: CSR rows merged
-    for op in (CompiledEuler(L), CompiledEuler(L, dia_fill=0.0), CompiledEuler(skew, dia_fill=0.0)):
+    ops = ([CompiledEuler(L)] if "segments" in layouts else []) + (
+        [CompiledEuler(L, dia_fill=0.0), CompiledEuler(skew, dia_fill=0.0)] if "csr" in layouts else [])
+    for op in ops:
         op.asymmetric()
         for symmetric_part in (False, True):
             KernelLanczos(op, 0.25, symmetric_part).run(2)  # (a symmetric part: its build too)
