@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: a fresh process: the numba kernels compiled in it (not loaded from the cache) while it sets up and solves
 #: particle runs beyond the warm-up's own (other resolutions; the step unset and given; a jittered set)
 FIRST_RUNS = """
-import json, sys
+import json
 from numba.core import event
 compiled = []
 class Count(event.Listener):

@@ -12,7 +12,6 @@ Without numba this does nothing.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -35,6 +34,7 @@ def compile_all() -> float:
     """Set up and solve every registered particle solver on :data:`CASES` with the numba back end
     (a short march); returns the seconds it took. A solver that refuses a case is passed over."""
     from comparison import get_problem, get_solver, list_solvers
+    from comparison.executors import default_workers
     from methods.particles.integrators import numba_available
     from methods.particles.solvers import ParticleSolver
 
@@ -46,19 +46,18 @@ def compile_all() -> float:
     names = [name for name in list_solvers() if issubclass(get_solver(name), ParticleSolver)]
     # the Lanczos kernels of the row-segment layouts, about 40 % of the whole, compile in a process of their own
     # beside the rest where there is a second core; the runs that use them (the step unset) come after it ends
-    child = _start_segment_lanczos() if _cores() >= 2 else None
+    child = _start_segment_lanczos() if default_workers() >= 2 else None
     if child is not None:
         from methods.particles.kernels_numba import warm_lanczos
 
         warm_lanczos(("csr",))
     for name in names:
-        _runs(get_solver(name), get_problem, steps=(1e-9,) if child is not None else (None, 1e-9))
-    if child is not None:
-        if child.wait() != 0:  # its kernels then compile here, in the runs below
-            print("the row-segment Lanczos kernels did not compile in a process of their own; compiling them here",
-                  file=sys.stderr)
-        for name in names:
-            _runs(get_solver(name), get_problem, steps=(None,))
+        _runs(get_solver(name), get_problem, steps=(1e-9,))
+    if child is not None and child.wait() != 0:  # its kernels then compile here, in the runs below
+        print("the row-segment Lanczos kernels did not compile in a process of their own; compiling them here",
+              file=sys.stderr)
+    for name in names:
+        _runs(get_solver(name), get_problem, steps=(None,))
     # the Euler kernels' one-thread variants (a pool's workers run on one thread each): one solver's
     # runs compile them for every layout, as the kernels are shared
     previous = numba.get_num_threads()
@@ -68,14 +67,6 @@ def compile_all() -> float:
     finally:
         numba.set_num_threads(previous)
     return time.perf_counter() - start
-
-
-def _cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # (not on every platform)
-        return os.cpu_count() or 1
 
 
 def _start_segment_lanczos() -> subprocess.Popen[bytes] | None:
