@@ -1,18 +1,21 @@
 """How safe the Lanczos stability estimate is: its explicit Euler step limit against the true one.
 
-For every particle method on ten problems (lattice and jittered sets), the dominant eigenvalue of
-the stability operator (of its symmetric part when it is not symmetric) by the estimate's Lanczos
-steps, stopping rule and start (:mod:`methods.particles.lanczos`, uniform or weighted toward the rows
-of large diagonal, six seeds), without the margin; the true limit from the operator's own
-eigenvalues (ARPACK). Prints, per case and start, the mean number of steps and the largest ratio
-``dt_estimate / dt_true`` (above 1: the step limit too long by that much without the margin), and at
-the end the margin each start needs. Not run by ``make bench`` (about a minute on 2 cores):
-``python benchmarks/survey_stability_estimate.py [--k-min K] [--rtol R]`` (the stopping rule's
-least steps and tolerance; default the estimate's own). Measured 2026-12-22: the uniform start needs
-3.9 % (so-ssph on the jittered convection slab), the weighted one 1.1 % (msph there); the estimate's
-margin (``LANCZOS_MARGIN``) is 2 %. Looser rules need more than that (weighted start):
-``--k-min 6`` (or 5) 4.1 % (so-ssph, jittered convection slab), ``--rtol 0.035`` or ``0.04`` 3.5 %
-(the same), ``--rtol 0.045`` 5.3 % (so-ssph, jittered annulus), for 0.7-1.5 fewer steps on average.
+For every particle method on ten problems (the lattice, jittered, and jittered with each particle's
+own volume), the dominant eigenvalue of the stability operator (of its symmetric part when it is not
+symmetric) by the estimate's Lanczos steps, stopping rule and start (:mod:`methods.particles.lanczos`,
+:func:`~methods.particles.integrators.start_vector` as it is or weighted toward the rows of large
+diagonal, as the estimate takes it; ``--seeds`` seeds a case), without the margin; the true limit from
+the operator's own eigenvalues (ARPACK). Prints, per case and start, the mean number of steps and the
+largest ratio ``dt_estimate / dt_true`` (above 1: the step limit too long by that much without the
+margin), and at the end, per start, how many estimates were beyond the true limit by more than 0.5,
+1 and 2 %, and the margin the start needs. Not run by ``make bench`` (a minute and a quarter on 2
+cores at 48 seeds, under two minutes at ``--scale 2``): ``python benchmarks/survey_stability_estimate.py
+[--k-min K] [--rtol R] [--seeds S] [--first-seed F] [--scale X]``.
+
+Measured 2026-12-22, the weighted start (the estimate's): 1.37 % needed over 5616 estimates (48 seeds),
+2.08 % at ``--scale 2`` (2856, 24 seeds); the margin (``LANCZOS_MARGIN``) is 3 %. The start used before
+(uniform in ``[-1/2, 1/2)``, weighted) needed 1.1 % over six seeds, the old margin's ground, and 3.57 %
+over 48. Looser rules need more: see the README's stability paragraph.
 """
 
 from __future__ import annotations
@@ -29,13 +32,14 @@ from scipy.sparse.linalg import eigs
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from comparison import get_problem, get_solver  # noqa: E402
-from methods.particles.integrators import LANCZOS_K_MIN, LANCZOS_RTOL, stable_step, start_vector, start_weights  # noqa: E402
+from methods.particles.integrators import LANCZOS_K_MIN, LANCZOS_MARGIN, LANCZOS_RTOL, stable_step, start_vector, start_weights  # noqa: E402
 from methods.particles.lanczos import lanczos_status  # noqa: E402
 
 PROBLEMS = (("plate", 41), ("composite-slab-1d", 400), ("manufactured-3d", 12), ("annulus-2d", 31), ("disk-2d", 31),
             ("lshape-2d", 31), ("mixed-2d-neumann", 41), ("convection-slab-1d", 300), ("step-2d", 61), ("cube-3d", 14))
 METHODS = ("sph-brookshaw", "fo-ssph", "msph", "cspm", "sph", "so-ssph")
-SEEDS = range(6)
+#: the sets of each problem: the lattice, jittered by 0.25, and jittered with each particle's own volume
+SETS = ({}, {"distribution": "irregular", "gamma": 0.25}, {"distribution": "irregular", "gamma": 0.25, "volume": "local"})
 
 
 def lanczos_end(H: sparse.csr_matrix, v0: np.ndarray, k_max: int = 40, k_min: int = LANCZOS_K_MIN,
@@ -61,14 +65,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--k-min", type=int, default=LANCZOS_K_MIN, help="the rule's least steps (default %(default)s)")
     parser.add_argument("--rtol", type=float, default=LANCZOS_RTOL, help="the rule's tolerance (default %(default)s)")
+    parser.add_argument("--seeds", type=int, default=24, help="start vectors a case (default %(default)s)")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first start's seed (default %(default)s)")
+    parser.add_argument("--scale", type=float, default=1.0,
+                        help="the sets' particles a side times this (3D: its square root; default %(default)s)")
     args = parser.parse_args()
-    if args.k_min < 1 or not 0.0 < args.rtol < 1.0:
-        parser.error(f"--k-min {args.k_min!r} must be at least 1 and --rtol {args.rtol!r} in (0, 1)")
+    if args.k_min < 1 or not 0.0 < args.rtol < 1.0 or args.seeds < 1 or args.first_seed < 0 or not args.scale > 0.0:
+        parser.error(f"--k-min {args.k_min!r} must be at least 1, --rtol {args.rtol!r} in (0, 1), --seeds "
+                     f"{args.seeds!r} at least 1, --first-seed {args.first_seed!r} at least 0 and --scale "
+                     f"{args.scale!r} positive")
     warnings.filterwarnings("ignore")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     need = {"uniform": 0.0, "weighted": 0.0}
+    beyond: dict[str, list[float]] = {"uniform": [], "weighted": []}
     for problem, N in PROBLEMS:
+        N = max(round(N * (args.scale ** 0.5 if problem.endswith("3d") else args.scale)), 3)
         for name in METHODS:
-            for params in ({}, {"distribution": "irregular", "gamma": 0.25}):
+            for params in SETS:
                 try:
                     solver = get_solver(name)()
                     solver.setup(get_problem(problem), N, backend="scipy", **params)
@@ -87,15 +100,21 @@ def main() -> None:
                 row = []
                 for start, weights in (("uniform", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal(), abs(L).max()))):
                     ratios, steps = [], []
-                    for seed in SEEDS:
+                    for seed in seeds:
                         k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights, k_min=args.k_min, rtol=args.rtol)
                         ratios.append(stable_step("euler", complex(end, 0.0)) / true)
                         steps.append(k)
                     need[start] = max(need[start], max(ratios) - 1.0)
+                    beyond[start] += [r - 1.0 for r in ratios]
                     row.append(f"{start}: {np.mean(steps):4.1f} steps, limit / true {max(ratios):.4f}")
-                tag = "jittered" if params else "lattice"
-                print(f"{problem:18s} {name:14s} {tag:8s} n={L.shape[0]:6d} | " + " | ".join(row), flush=True)
-    print("margin needed: " + ", ".join(f"{k} start {100 * v:.1f} %" for k, v in need.items()))
+                tag = ("jittered, own volumes" if "volume" in params else "jittered") if params else "lattice"
+                print(f"{problem:18s} {name:14s} {tag:21s} n={L.shape[0]:6d} | " + " | ".join(row), flush=True)
+    for start, values in beyond.items():
+        x = np.asarray(values)
+        print(f"{start} start: {x.size} estimates, the limit without the margin beyond the true one by more than "
+              f"0.5 % in {np.count_nonzero(x > 0.005)}, 1 % in {np.count_nonzero(x > 0.01)}, 2 % in "
+              f"{np.count_nonzero(x > 0.02)}; margin needed {100 * need[start]:.2f} % (LANCZOS_MARGIN "
+              f"{100 * LANCZOS_MARGIN:g} %)")
 
 
 if __name__ == "__main__":

@@ -113,9 +113,9 @@ def test_stability_estimate_bounds_the_dominant_eigenvalue(case: str) -> None:
     lam, how, _ = dominant_eigenvalue(L)
     symmetric = abs(L - L.T).max() <= 1e-12 * abs(L).max()
     assert how == ("lanczos" if symmetric else "lanczos-symmetric-part")
-    # safe (at least the true modulus) and close: the 2 % margin, the Ritz residual up to 3 % of the spread,
-    # a non-symmetric operator's symmetric part up to 1.6 % beyond (measured on 41 x 41 sets): 1.02 * 1.03 * 1.016
-    assert 1.0 <= abs(lam) / abs(true) <= 1.067
+    # safe (at least the true modulus) and close: the 3 % margin, the Ritz residual up to 3 % of the spread,
+    # a non-symmetric operator's symmetric part up to 1.6 % beyond (measured on 41 x 41 sets): 1.03 * 1.03 * 1.016
+    assert 1.0 <= abs(lam) / abs(true) <= 1.078
     assert abs(true.imag) <= 0.05 * abs(true)  # a real estimate fits these (nearly real) spectra
 
 
@@ -339,7 +339,12 @@ def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.Monkey
     monkeypatch.setattr(integrators, "numba_available", lambda: False)
     plain = integrators.start_vector(1000, 3)
     assert np.array_equal(compiled, plain)  # the same integer hash, the same conversion
-    assert abs(plain.mean()) < 0.03 and abs(plain.std() * np.sqrt(12) - 1) < 0.05  # uniform on [-1/2, 1/2): 3 sigma
+    magnitude = np.abs(plain)
+    assert magnitude.min() >= 0.5 and magnitude.max() <= 1.0  # no entry near zero (a localised mode is not missed)
+    # a balanced random sign times a magnitude uniform on [1/2, 1]: each within 3 sigma of its 1000 samples
+    assert abs((plain > 0).mean() - 0.5) < 3 * 0.5 / np.sqrt(1000)
+    assert abs(magnitude.mean() - 0.75) < 3 * (0.5 / np.sqrt(12)) / np.sqrt(1000)
+    assert abs(magnitude.std() * np.sqrt(12) / 0.5 - 1) < 0.1  # (the standard deviation's own spread: about 3 %)
 
 
 def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds_late() -> None:
@@ -351,7 +356,7 @@ def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds
     true = eigsh(L, k=1, which="SA", tol=1e-10, return_eigenvectors=False)[0]  # symmetric: real spectrum
     lam, how, products = dominant_eigenvalue(L)
     assert how == "lanczos" and products > 8
-    assert 1.0 <= lam.real / true <= 1.05
+    assert 1.0 <= lam.real / true <= 1.061  # safe; beyond by at most the 3 % margin and a residual of 3 % of the spread
 
 
 @pytest.mark.parametrize("name, problem, N", [("msph", "convection-slab-1d", 300), ("cspm", "convection-slab-1d", 300),
@@ -360,15 +365,15 @@ def test_the_step_limit_is_within_the_true_one_where_a_uniform_start_stopped_ear
                                                                                    N: int) -> None:
     """Jittered sets whose extreme mode sits at a few rows of large diagonal (the convective end, close
     neighbours): a uniform Lanczos start stopped with the step limit up to 3.9 % beyond the true one (its
-    1 % margin included); the start weighted by the diagonal and the 2 % margin keep it within, by at
-    most 8 % (the margin, the stopping rule's residual and the symmetric part's extreme beyond the
-    eigenvalues of these non-symmetric operators: 4.8-5.6 % short here)."""
+    1 % margin included); the start weighted by the diagonal and the 3 % margin keep it within, by at
+    most 9 % (the margin, the stopping rule's residual and the symmetric part's extreme beyond the
+    eigenvalues of these non-symmetric operators: 4.7-6.9 % short here)."""
     L = _particle_operator(name, problem, N, distribution="irregular", gamma=0.25)
     ev = np.linalg.eigvals(L.toarray())  # (a few hundred rows: every eigenvalue)
     assert ev.real.max() < 0.0  # a stable operator: a finite limit
     true = min(stable_step("euler", complex(x)) for x in ev)
     lam, _, _ = dominant_eigenvalue(L)
-    assert 0.92 * true <= stable_step("euler", lam) <= true
+    assert 0.91 * true <= stable_step("euler", lam) <= true
 
 
 def test_the_estimate_of_a_non_symmetric_operator_is_safe_with_its_margin() -> None:

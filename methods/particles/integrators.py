@@ -600,10 +600,17 @@ def _largest(A: sparse.spmatrix) -> float:
 
 
 def start_vector(n: int, seed: int = 0) -> FloatArray:
-    """The Lanczos start: ``u_i - 1/2``, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
+    """The Lanczos start: a random sign times a magnitude uniform in ``[1/2, 1]``, ``u_i - 1`` where
+    ``u_i < 1/2`` and ``u_i`` elsewhere, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
     (Steele, Lea & Flood 2014), compiled when numba is importable
     (:func:`~.kernels_numba.start_vector`, which :class:`~.kernels_numba.KernelLanczos` calls), else
-    by numpy; the same numbers either way."""
+    by numpy; the same numbers either way.
+
+    No entry is near zero: the extreme mode of a jittered set lives on a few rows (a close pair, a
+    boundary row), and a start small on all of them lets Lanczos stop before it sees that mode. Over
+    the survey's estimates (``benchmarks/survey_stability_estimate.py``) a start uniform in
+    ``[-1/2, 1/2)`` left the step limit up to 3.6 % too long, a normal one 3.6 %, random signs alone
+    (``+-1``) 2.7 %, this one 1.4 % (``LANCZOS_MARGIN``'s notes)."""
     if numba_available():
         from .kernels_numba import start_vector as compiled
 
@@ -616,7 +623,8 @@ def start_vector(n: int, seed: int = 0) -> FloatArray:
         z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
         z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
         z ^= z >> np.uint64(31)
-    return (z >> np.uint64(11)).astype(np.float64) * 2.0**-53 - 0.5
+    u = (z >> np.uint64(11)).astype(np.float64) * 2.0**-53
+    return np.where(u < 0.5, u - 1.0, u)
 
 
 def start_weights(diagonal: FloatArray, scale: float) -> FloatArray:
@@ -638,7 +646,7 @@ def start_weights(diagonal: FloatArray, scale: float) -> FloatArray:
 
 
 class _ProductLanczos:
-    """Lanczos steps on a symmetric ``product`` (``v -> A v``) from a random start (uniform, seeded),
+    """Lanczos steps on a symmetric ``product`` (``v -> A v``) from a random start (:func:`start_vector`, seeded),
     the vector updates one compiled pass pair (:func:`_lanczos_update`) on one thread. :meth:`step`
     returns ``(alpha, beta, orth)`` as :class:`~.kernels_numba.KernelLanczos` does (``orth`` at the
     second step only, else 0)."""
@@ -683,13 +691,16 @@ class _ProductLanczos:
 #: 81 x 81 (sph-brookshaw), 5 % stops after 9 steps 2 % inside the extreme eigenvalue (a mode Lanczos finds late),
 #: 3 % after 19, 2 % beyond it. The end widened by its residual is not a proof (Lanczos may stop with a Ritz value
 #: near another eigenvalue before its space holds the extreme mode), so the estimate is widened by
-#: ``LANCZOS_MARGIN`` of itself as well. Measured 2026-12-22 over every particle method on ten problems (plate,
-#: composite and convection slabs, manufactured 3D, annulus, disk, L-shape, mixed Neumann, step, cube; lattice
-#: and jittered sets; six seeds each), the step limit of the estimate without the margin against the true one
-#: (the operator's own eigenvalues, ARPACK): with a uniform start at most 3.9 % too long (so-ssph, jittered
-#: convection slab), with the start weighted toward the rows of large diagonal (:func:`start_weights`) at most
-#: 1.1 % (msph there); 2 % covers that (``benchmarks/survey_stability_estimate.py``).
-LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.02
+#: ``LANCZOS_MARGIN`` of itself as well. Measured 2026-12-22 (``benchmarks/survey_stability_estimate.py``) over
+#: every particle method on ten problems (plate, composite and convection slabs, manufactured 3D, annulus, disk,
+#: L-shape, mixed Neumann, step, cube; the lattice, jittered, and jittered with each particle's own volume), the
+#: step limit of the estimate without the margin against the true one (the operator's own eigenvalues, ARPACK),
+#: with the start of :func:`start_vector` weighted by :func:`start_weights`: at most 1.37 % too long over 5616
+#: estimates (48 seeds a case; 4 beyond 1 %), 2.08 % at twice the particles a side (2856, 24 seeds:
+#: sph-brookshaw on the jittered manufactured cube). The margin was 2 % from six seeds a case (at most 1.1 %);
+#: 48 seeds of the start used then (uniform in ``[-1/2, 1/2)``) found 3.57 % (so-ssph on the jittered disk, whose
+#: extreme eigenvalue Lanczos saw at the 15th step of that seed's start, after the rule had stopped at the 12th).
+LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.03
 
 
 def _lanczos(steps: Any, *, symmetric_check: bool, k_min: int = LANCZOS_K_MIN, k_max: int = 40,
@@ -737,13 +748,14 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     :math:`H = (A + A^T)/2`, whose smallest eigenvalue bounds the real parts of ``A``'s
     eigenvalues from below (Bendixson 1902: :math:`\lambda(A)` lies in the numerical range,
     whose real parts are :math:`[\lambda_{min}(H), \lambda_{max}(H)]`), from a start weighted
-    toward the rows of large diagonal (:func:`start_weights`). The estimate is the end of the
+    toward the rows of large diagonal (:func:`start_vector`, :func:`start_weights`). The estimate is the end of the
     Ritz values farthest from zero widened by its residual norm,
-    :math:`\theta_{min} - |\beta_k s_k|`, and by 2 % of itself (``LANCZOS_MARGIN``), taken as a
+    :math:`\theta_{min} - |\beta_k s_k|`, and by 3 % of itself (``LANCZOS_MARGIN``), taken as a
     real eigenvalue. It is not a proof (Lanczos may stop near another eigenvalue before it sees
-    the extreme mode): over every particle method on ten problems, lattice and jittered, six seeds
-    each, its Euler step limit without the margin was at most 1.1 % beyond the true one, and so
-    within it with the margin (``LANCZOS_MARGIN``'s notes); a given step is first checked against
+    the extreme mode): over every particle method on ten problems, lattice and jittered, 48 seeds
+    each, its Euler step limit without the margin was at most 1.4 % beyond the true one (2.1 % at
+    twice the particles a side), and so within it with the margin (``LANCZOS_MARGIN``'s notes); a
+    given step is first checked against
     Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion
     operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue on
     jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler limit

@@ -504,18 +504,21 @@ _GOLDEN, _MIX1, _MIX2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E
 
 @numba.njit(inline="always")
 def _uniform(s0, i):  # pragma: no cover - compiled
-    """``u_i - 1/2``, ``u_i`` uniform in ``[0, 1)``: splitmix64 of ``s0 + (i + 1) * golden``."""
+    """``u_i - 1`` where ``u_i < 1/2``, else ``u_i`` (a random sign times a magnitude uniform in ``[1/2, 1]``),
+    ``u_i`` uniform in ``[0, 1)``: splitmix64 of ``s0 + (i + 1) * golden`` (:func:`~.integrators.start_vector`)."""
     z = s0 + np.uint64(i + 1) * _GOLDEN
     z = (z ^ (z >> np.uint64(30))) * _MIX1
     z = (z ^ (z >> np.uint64(27))) * _MIX2
     z = z ^ (z >> np.uint64(31))
-    return float(z >> np.uint64(11)) * 2.0**-53 - 0.5
+    u = float(z >> np.uint64(11)) * 2.0**-53
+    return u - 1.0 if u < 0.5 else u
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
 def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
-    """``out[lo + i] = u_i - 1/2`` for ``i < n``, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
-    (numpy's generator costs 2 Euler steps at 10^5 rows); returns their sum of squares."""
+    """``out[lo + i]`` for ``i < n``: a random sign times a magnitude uniform in ``[1/2, 1]``, from splitmix64 of
+    ``(seed, i)`` (:func:`_uniform`; numpy's generator costs 2 Euler steps at 10^5 rows); returns their sum of
+    squares."""
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros(nch)
     s0 = np.uint64(seed) * _MIX2
@@ -1058,7 +1061,7 @@ def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit):  # pra
 
 class KernelLanczos:
     """Lanczos steps on ``M = I + h L`` (``symmetric_part``: on ``I + h (L + L^T)/2``) by the compiled
-    operator ``op``'s own layout, from a random start (uniform, seeded). :meth:`run` takes ``m`` steps
+    operator ``op``'s own layout, from a random start (seeded, :func:`start_vector`). :meth:`run` takes ``m`` steps
     in one compiled call and returns a row ``(alpha, beta, v_{j-1} . (M v_j - b_{j-1} v_{j-1}))`` a
     step (:meth:`step`: one); the last is zero to round-off when ``M`` is symmetric
     (``v_{j-1}^T M v_j = beta_{j-1}``), the test of symmetry at the second step.
@@ -1089,7 +1092,7 @@ class KernelLanczos:
         else:
             self.work = np.zeros(2 * size)
         self.pq, self.cur = self.work[:2 * size].reshape(2, size), 0  # p = pq[cur], q the other
-        # a uniform start (as good as a normal one, and cheaper) weighted toward the rows of large diagonal
+        # a random start (:func:`~.integrators.start_vector`) weighted toward the rows of large diagonal
         # (:func:`~.integrators.start_weights`)
         inv = 1.0 / op.scale if op.scale > 0.0 else 0.0
         if op.format == "csr":

@@ -21,16 +21,18 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
     def _compiled(f):  # type: ignore[no-untyped-def]
         return f
 
-#: the Lanczos start is a uniform random vector times ``(max(round(START_LEVELS |L_ii| / s), 1) / START_LEVELS)
-#: ** START_POWER``, ``s`` the operator's largest weight in modulus (a diffusion operator's largest diagonal; the
-#: level rounded, so that diagonals equal to round-off, as a compiled layout's pattern class stores them, weigh the
-#: same): the dominant eigenvalue of a diffusion operator is at least its largest diagonal in modulus (the Rayleigh
-#: quotient of a unit vector) and its mode lives near the rows of large diagonal (a boundary row's convective term,
-#: close neighbours on a jittered set), where a uniform start has little weight. Measured over every particle
-#: method on ten problems (``benchmarks/survey_stability_estimate.py``): the step limit without the margin at most
-#: 3.9 % too long with the uniform start, 1.1 % with this one, and fewer steps on the jittered sets (sph-brookshaw on
-#: the jittered plate at 81 x 81: 19 -> 12). A power of 8 takes fewer steps still but is less safe (2.9 % too long
-#: on the jittered composite slab)
+#: the Lanczos start is a random vector (:func:`~.integrators.start_vector`: random signs, magnitudes uniform in
+#: ``[1/2, 1]``) times ``(max(round(START_LEVELS |L_ii| / s), 1) / START_LEVELS) ** START_POWER``, ``s`` the
+#: operator's largest weight in modulus (a diffusion operator's largest diagonal; the level rounded, so that
+#: diagonals equal to round-off, as a compiled layout's pattern class stores them, weigh the same): the dominant
+#: eigenvalue of a diffusion operator is at least its largest diagonal in modulus (the Rayleigh quotient of a unit
+#: vector) and its mode lives near the rows of large diagonal (a boundary row's convective term, close neighbours
+#: on a jittered set), where an unweighted start has little weight. Measured over every particle method on ten
+#: problems (``benchmarks/survey_stability_estimate.py``, six seeds, the random vector then uniform in
+#: ``[-1/2, 1/2)``): the step limit without the margin at most 3.9 % too long unweighted, 1.1 % weighted, and
+#: fewer steps on the jittered sets (sph-brookshaw on the jittered plate at 81 x 81: 19 -> 12); 48 seeds later
+#: found 3.57 % weighted, 1.37 % with the magnitudes of today (``LANCZOS_MARGIN``'s notes). A power of 8 takes
+#: fewer steps still but is less safe (2.9 % too long on the jittered composite slab, six seeds)
 START_POWER, START_LEVELS = 4, 64
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
