@@ -376,6 +376,28 @@ def test_the_step_limit_is_within_the_true_one_where_a_uniform_start_stopped_ear
     assert 0.91 * true <= stable_step("euler", lam) <= true
 
 
+def test_the_step_limit_is_within_the_true_one_for_every_seed_on_the_jittered_disk() -> None:
+    """so-ssph on the jittered disk (31 a side, 668 rows): its extreme eigenvalue stands 6 % beyond a
+    cluster, and a start small on its rows lets the rule stop before Lanczos sees it. With the start
+    uniform in [-1/2, 1/2) seed 13 stopped at the 12th step with the limit 3.57 % too long, beyond the
+    margin of then (2 %) and of now (3 %); with no entry of the start near zero every seed of 24 keeps the
+    limit within the true one, and within 9 % of it (the margin, the rule's residual, the symmetric part)."""
+    from methods.particles.integrators import LANCZOS_MARGIN, _farther, _lanczos, _ProductLanczos, start_weights
+
+    L = _particle_operator("so-ssph", "disk-2d", 31, distribution="irregular", gamma=0.25)
+    ev = np.linalg.eigvals(L.toarray())
+    assert ev.real.max() < 0.0
+    true = min(stable_step("euler", complex(x)) for x in ev)
+    H = (0.5 * (L + L.T)).tocsr()
+    weights = start_weights(L.diagonal(), float(np.abs(L.data).max()))
+    ratios = []
+    for seed in range(24):
+        steps = _ProductLanczos(lambda v: H @ v, L.shape[0], seed=seed, weights=weights)
+        lo, r_lo, hi, r_hi, _, _ = _lanczos(steps, symmetric_check=False)
+        ratios.append(stable_step("euler", _farther(lo - r_lo, hi + r_hi) * (1.0 + LANCZOS_MARGIN)) / true)
+    assert 0.91 <= min(ratios) and max(ratios) <= 1.0, ratios
+
+
 def test_the_estimate_of_a_non_symmetric_operator_is_safe_with_its_margin() -> None:
     """fo-ssph on the plate at 161 x 161: the Ritz value widened by its residual alone lands 0.02 % inside
     the dominant eigenvalue (a step limit that long); the margin puts it beyond."""
