@@ -845,7 +845,11 @@ def _threads(kernel: Any) -> Iterator[None]:
 
     chooser = kernel.threads
     previous = numba.get_num_threads()
-    numba.set_num_threads(chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0])
+    wanted = chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0]
+    if wanted == previous:  # (each call costs a few microseconds: at 81 x 81 a step is 40-60)
+        yield
+        return
+    numba.set_num_threads(wanted)
     try:
         yield
     finally:
