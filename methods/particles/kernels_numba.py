@@ -360,7 +360,8 @@ def segment_gershgorin(seg, offs, coef, n, nt):  # pragma: no cover - compiled
 LANCZOS_CHUNK = 2048
 #: the Lanczos passes may also reassociate sums: their dot products are then vectorised, not a
 #: chain of dependent adds (a pass over 25 000 rows: 38 -> 8 us), and their values, the
-#: estimate's, are those of one fixed order on the machine (still not of the thread count)
+#: estimate's, are those of one fixed order on the machine (still not of the thread count); not the CSR
+#: product (:func:`csr_lanczos`), whose row sums it vectorises by gathers, slower than the scalar loop
 _LANCZOS_FLAGS = {"contract", "reassoc"}
 
 
@@ -396,9 +397,13 @@ def _ordered_sum(part):  # pragma: no cover - compiled
     return ss
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
+@numba.njit(parallel=True, cache=True, nogil=True, fastmath=_CONTRACT)
 def csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc):  # pragma: no cover - compiled
-    """``q <- (p + h L p) inv_c - bc q`` (``L`` in CSR); returns ``(p . q_new, q_old . q_new)``."""
+    """``q <- (p + h L p) inv_c - bc q`` (``L`` in CSR); returns ``(p . q_new, q_old . q_new)``.
+
+    Without reassociation (unlike the other Lanczos passes): with it the row sums are vectorised by
+    gathers, and a step took 1.09-1.15 Euler steps of the same layout where it takes 0.92-0.98 without
+    (msph's jittered 161 x 161 set in CSR, 16 non-zeros a row); the two dot products are two adds a row."""
     n = indptr.size - 1
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros((nch, 2))
