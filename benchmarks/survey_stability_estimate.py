@@ -21,6 +21,7 @@ over 48. Looser rules need more: see the README's stability paragraph.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -70,14 +71,18 @@ def main() -> None:
     parser.add_argument("--scale", type=float, default=1.0,
                         help="the sets' particles a side times this (3D: its square root; default %(default)s)")
     args = parser.parse_args()
-    if args.k_min < 1 or not 0.0 < args.rtol < 1.0 or args.seeds < 1 or args.first_seed < 0 or not args.scale > 0.0:
-        parser.error(f"--k-min {args.k_min!r} must be at least 1, --rtol {args.rtol!r} in (0, 1), --seeds "
-                     f"{args.seeds!r} at least 1, --first-seed {args.first_seed!r} at least 0 and --scale "
-                     f"{args.scale!r} positive")
+    bad = [f"--k-min {args.k_min!r} must be at least 1" if args.k_min < 1 else "",
+           f"--rtol {args.rtol!r} must be in (0, 1)" if not 0.0 < args.rtol < 1.0 else "",
+           f"--seeds {args.seeds!r} must be at least 1" if args.seeds < 1 else "",
+           f"--first-seed {args.first_seed!r} must be at least 0" if args.first_seed < 0 else "",
+           f"--scale {args.scale!r} must be positive and finite"
+           if not (math.isfinite(args.scale) and args.scale > 0.0) else ""]
+    if any(bad):
+        parser.error("; ".join(x for x in bad if x))
     warnings.filterwarnings("ignore")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    need = {"uniform": 0.0, "weighted": 0.0}
-    beyond: dict[str, list[float]] = {"uniform": [], "weighted": []}
+    need = {"unweighted": 0.0, "weighted": 0.0}
+    beyond: dict[str, list[float]] = {"unweighted": [], "weighted": []}
     for problem, N in PROBLEMS:
         N = max(round(N * (args.scale ** 0.5 if problem.endswith("3d") else args.scale)), 3)
         for name in METHODS:
@@ -98,7 +103,8 @@ def main() -> None:
                     continue  # an operator with growing modes: no limit to compare
                 true = min(stable_step("euler", complex(x)) for x in lam)
                 row = []
-                for start, weights in (("uniform", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal(), abs(L).max()))):
+                starts = (("unweighted", np.ones(L.shape[0])), ("weighted", start_weights(L.diagonal(), abs(L).max())))
+                for start, weights in starts:
                     ratios, steps = [], []
                     for seed in seeds:
                         k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights, k_min=args.k_min, rtol=args.rtol)

@@ -344,7 +344,7 @@ def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.Monkey
     # a balanced random sign times a magnitude uniform on [1/2, 1]: each within 3 sigma of its 1000 samples
     assert abs((plain > 0).mean() - 0.5) < 3 * 0.5 / np.sqrt(1000)
     assert abs(magnitude.mean() - 0.75) < 3 * (0.5 / np.sqrt(12)) / np.sqrt(1000)
-    assert abs(magnitude.std() * np.sqrt(12) / 0.5 - 1) < 0.1  # (the standard deviation's own spread: about 3 %)
+    assert abs(magnitude.std() * np.sqrt(12) / 0.5 - 1) < 0.1  # (the standard deviation's own spread: about 1.4 %)
 
 
 def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds_late() -> None:

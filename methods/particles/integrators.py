@@ -696,10 +696,11 @@ class _ProductLanczos:
 #: L-shape, mixed Neumann, step, cube; the lattice, jittered, and jittered with each particle's own volume), the
 #: step limit of the estimate without the margin against the true one (the operator's own eigenvalues, ARPACK),
 #: with the start of :func:`start_vector` weighted by :func:`start_weights`: at most 1.37 % too long over 5616
-#: estimates (48 seeds a case; 4 beyond 1 %), 2.08 % at twice the particles a side (2856, 24 seeds:
-#: sph-brookshaw on the jittered manufactured cube). The margin was 2 % from six seeds a case (at most 1.1 %);
-#: 48 seeds of the start used then (uniform in ``[-1/2, 1/2)``) found 3.57 % (so-ssph on the jittered disk, whose
-#: extreme eigenvalue Lanczos saw at the 15th step of that seed's start, after the rule had stopped at the 12th).
+#: estimates (48 seeds a case; 4 beyond 1 %), 2.08 % at twice the particles a side in 1D and 2D, sqrt(2) times
+#: in 3D (``--scale 2``; 2856, 24 seeds: sph-brookshaw on the jittered manufactured cube). The margin was 2 %
+#: from six seeds a case (at most 1.1 %); 48 seeds of the start used then (uniform in ``[-1/2, 1/2)``) found
+#: 3.57 % (so-ssph on the jittered disk, whose extreme eigenvalue Lanczos saw at the 15th step of that seed's
+#: start, after the rule had stopped at the 12th).
 LANCZOS_K_MIN, LANCZOS_RTOL, LANCZOS_MARGIN = 8, 0.03, 0.03
 
 
@@ -752,9 +753,10 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     Ritz values farthest from zero widened by its residual norm,
     :math:`\theta_{min} - |\beta_k s_k|`, and by 3 % of itself (``LANCZOS_MARGIN``), taken as a
     real eigenvalue. It is not a proof (Lanczos may stop near another eigenvalue before it sees
-    the extreme mode): over every particle method on ten problems, lattice and jittered, 48 seeds
-    each, its Euler step limit without the margin was at most 1.4 % beyond the true one (2.1 % at
-    twice the particles a side), and so within it with the margin (``LANCZOS_MARGIN``'s notes); a
+    the extreme mode): over every particle method on ten problems, the lattice, jittered, and
+    jittered with each particle's own volume, 48 seeds each, its Euler step limit without the margin
+    was at most 1.4 % beyond the true one (2.1 % on larger sets), and so within it with the margin
+    (``LANCZOS_MARGIN``'s notes); a
     given step is first checked against
     Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion
     operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue on

@@ -361,7 +361,8 @@ LANCZOS_CHUNK = 2048
 #: the Lanczos passes may also reassociate sums: their dot products are then vectorised, not a
 #: chain of dependent adds (a pass over 25 000 rows: 38 -> 8 us), and their values, the
 #: estimate's, are those of one fixed order on the machine (still not of the thread count); not the CSR
-#: product (:func:`csr_lanczos`), whose row sums it vectorises by gathers, slower than the scalar loop
+#: product (:func:`csr_lanczos`), whose row sums it vectorises by gathers, slower than the scalar loop (the
+#: fallback :func:`csr_lanczos_symmetric_part`, which also scatters ``L^T p``, keeps it: not measured apart)
 _LANCZOS_FLAGS = {"contract", "reassoc"}
 
 
