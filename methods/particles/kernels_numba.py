@@ -509,7 +509,7 @@ _GOLDEN, _MIX1, _MIX2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E
 
 
 @numba.njit(inline="always")
-def _uniform(s0, i):  # pragma: no cover - compiled
+def _start_entry(s0, i):  # pragma: no cover - compiled
     """``u_i - 1`` where ``u_i < 1/2``, else ``u_i`` (a random sign times a magnitude uniform in ``[1/2, 1]``),
     ``u_i`` uniform in ``[0, 1)``: splitmix64 of ``s0 + (i + 1) * golden`` (:func:`~.integrators.start_vector`)."""
     z = s0 + np.uint64(i + 1) * _GOLDEN
@@ -523,7 +523,7 @@ def _uniform(s0, i):  # pragma: no cover - compiled
 @numba.njit(parallel=True, cache=True, nogil=True)
 def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
     """``out[lo + i]`` for ``i < n``: a random sign times a magnitude uniform in ``[1/2, 1]``, from splitmix64 of
-    ``(seed, i)`` (:func:`_uniform`; numpy's generator costs 2 Euler steps at 10^5 rows); returns their sum of
+    ``(seed, i)`` (:func:`_start_entry`; numpy's generator costs 2 Euler steps at 10^5 rows); returns their sum of
     squares."""
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros(nch)
@@ -531,7 +531,7 @@ def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
     for ch in prange(nch):
         ss = 0.0
         for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
-            x = _uniform(s0, i)
+            x = _start_entry(s0, i)
             out[lo + i] = x
             ss += x * x
         part[ch] = ss
@@ -563,13 +563,13 @@ def segment_start(seg, offs, coef, out, pad, seed, inv_scale, levels, power):  #
         if k >= k0 and offs[k] == 0 and rs != 0:  # rows of their own: a weight a row
             ds = coef[c0 + (k - k0) * rs:]
             for r in range(m):
-                x = _uniform(s0, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
+                x = _start_entry(s0, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
                 out[pad + r0 + r] = x
                 ss += x * x
         else:  # a shared pattern's diagonal, or none
             w = _start_weight(coef[c0 + k - k0] if k >= k0 and offs[k] == 0 else 0.0, inv_scale, levels, power)
             for r in range(m):
-                x = _uniform(s0, r0 + r) * w
+                x = _start_entry(s0, r0 + r) * w
                 out[pad + r0 + r] = x
                 ss += x * x
         part[s] = ss
@@ -588,7 +588,7 @@ def csr_start(indptr, indices, data, out, seed, inv_scale, levels, power):  # pr
         for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
             k = _last_at_most(indices, indptr[i], indptr[i + 1], i)
             d = data[k] if k >= indptr[i] and indices[k] == i else 0.0
-            x = _uniform(s0, i) * _start_weight(d, inv_scale, levels, power)
+            x = _start_entry(s0, i) * _start_weight(d, inv_scale, levels, power)
             out[i] = x
             ss += x * x
         part[ch] = ss
