@@ -81,7 +81,6 @@ def main() -> None:
         parser.error("; ".join(x for x in bad if x))
     warnings.filterwarnings("ignore")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    need = {"unweighted": 0.0, "weighted": 0.0}
     beyond: dict[str, list[float]] = {"unweighted": [], "weighted": []}
     for problem, N in PROBLEMS:
         N = max(round(N * (args.scale ** 0.5 if problem.endswith("3d") else args.scale)), 3)
@@ -110,7 +109,6 @@ def main() -> None:
                         k, end = lanczos_end(H, start_vector(L.shape[0], seed) * weights, k_min=args.k_min, rtol=args.rtol)
                         ratios.append(stable_step("euler", complex(end, 0.0)) / true)
                         steps.append(k)
-                    need[start] = max(need[start], max(ratios) - 1.0)
                     beyond[start] += [r - 1.0 for r in ratios]
                     row.append(f"{start}: {np.mean(steps):4.1f} steps, limit / true {max(ratios):.4f}")
                 tag = ("jittered, own volumes" if "volume" in params else "jittered") if params else "lattice"
@@ -119,7 +117,7 @@ def main() -> None:
         x = np.asarray(values)
         print(f"{start} start: {x.size} estimates, the limit without the margin beyond the true one by more than "
               f"0.5 % in {np.count_nonzero(x > 0.005)}, 1 % in {np.count_nonzero(x > 0.01)}, 2 % in "
-              f"{np.count_nonzero(x > 0.02)}; margin needed {100 * need[start]:.2f} % (LANCZOS_MARGIN "
+              f"{np.count_nonzero(x > 0.02)}; margin needed {100 * np.max(x, initial=0.0):.2f} % (LANCZOS_MARGIN "
               f"{100 * LANCZOS_MARGIN:g} %)")
 
 

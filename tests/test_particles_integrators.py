@@ -344,7 +344,7 @@ def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.Monkey
     # a balanced random sign times a magnitude uniform on [1/2, 1]: each within 3 sigma of its 1000 samples
     assert abs((plain > 0).mean() - 0.5) < 3 * 0.5 / np.sqrt(1000)
     assert abs(magnitude.mean() - 0.75) < 3 * (0.5 / np.sqrt(12)) / np.sqrt(1000)
-    assert abs(magnitude.std() * np.sqrt(12) / 0.5 - 1) < 0.1  # (the standard deviation's own spread: about 1.4 %)
+    assert abs(magnitude.std() * np.sqrt(12) / 0.5 - 1) < 0.045  # 3 sigma: the standard deviation's own spread, 1.4 %
 
 
 def test_the_estimate_is_safe_on_a_jittered_set_whose_extreme_mode_lanczos_finds_late() -> None:
@@ -382,14 +382,14 @@ def test_the_step_limit_is_within_the_true_one_for_every_seed_on_the_jittered_di
     uniform in [-1/2, 1/2) seed 13 stopped at the 12th step with the limit 3.57 % too long, beyond the
     margin of then (2 %) and of now (3 %); with no entry of the start near zero every seed of 24 keeps the
     limit within the true one, and within 9 % of it (the margin, the rule's residual, the symmetric part)."""
-    from methods.particles.integrators import LANCZOS_MARGIN, _farther, _lanczos, _ProductLanczos, start_weights
+    from methods.particles.integrators import LANCZOS_MARGIN, _farther, _lanczos, _largest, _ProductLanczos, start_weights
 
     L = _particle_operator("so-ssph", "disk-2d", 31, distribution="irregular", gamma=0.25)
     ev = np.linalg.eigvals(L.toarray())
     assert ev.real.max() < 0.0
     true = min(stable_step("euler", complex(x)) for x in ev)
     H = (0.5 * (L + L.T)).tocsr()
-    weights = start_weights(L.diagonal(), float(np.abs(L.data).max()))
+    weights = start_weights(L.diagonal(), _largest(L))  # as dominant_eigenvalue weighs scipy's start
     ratios = []
     for seed in range(24):
         steps = _ProductLanczos(lambda v: H @ v, L.shape[0], seed=seed, weights=weights)

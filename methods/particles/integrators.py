@@ -756,9 +756,8 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     the extreme mode): over every particle method on ten problems, the lattice, jittered, and
     jittered with each particle's own volume, 48 seeds each, its Euler step limit without the margin
     was at most 1.4 % beyond the true one (2.1 % on larger sets), and so within it with the margin
-    (``LANCZOS_MARGIN``'s notes); a
-    given step is first checked against
-    Gershgorin's bound, which is one (:func:`stability_estimate`). The spectra of these diffusion
+    (``LANCZOS_MARGIN``'s notes); a given step is first checked against Gershgorin's bound, which
+    is one (:func:`stability_estimate`). The spectra of these diffusion
     operators are real or nearly so (imaginary parts at most 3 % of the dominant eigenvalue on
     jittered sets, where a real estimate ``x`` in place of ``x + iy`` changes the Euler limit
     :math:`-2x / (x^2 + y^2)` by 0.1 %).
@@ -848,14 +847,14 @@ def _threads(kernel: Any) -> Iterator[None]:
     chooser = kernel.threads
     previous = numba.get_num_threads()
     wanted = chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0]
-    if wanted == previous:  # (each call costs a few microseconds: at 81 x 81 a step is 40-60)
-        yield
-        return
-    numba.set_num_threads(wanted)
+    changed = wanted != previous  # (set only then: each call costs a few microseconds, a step at 81 x 81 40-60)
+    if changed:
+        numba.set_num_threads(wanted)
     try:
         yield
     finally:
-        numba.set_num_threads(previous)
+        if changed:
+            numba.set_num_threads(previous)
 
 
 def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, float]:
