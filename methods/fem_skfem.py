@@ -81,7 +81,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from comparison.problem import Box, Dirichlet, FluxCondition, Neumann, Problem, evaluate_field, varies_in_time
 from comparison.registry import register_reference, register_solver
@@ -89,6 +88,7 @@ from comparison.solution import Solution
 from comparison.solver import ParameterError
 
 from .fem_common import CELL_CHOICES, DATA_CHOICES, TIME_INTEGRATORS, LagrangeFem, default_quadrature_degree
+from .linalg import factorize
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -308,9 +308,9 @@ class Block:
         return entries[self.take]
 
     def solve(self, entries: FloatArray, b: FloatArray) -> FloatArray:
-        """:math:`A_{II}^{-1} b` (``splu``) for the matrix A with ``entries`` on the pattern."""
+        """:math:`A_{II}^{-1} b` (SuperLU, :func:`~methods.linalg.factorize`) for the matrix A with ``entries`` on the pattern."""
         self.matrix.data = self.values(entries)
-        return spla.splu(self.matrix).solve(b)
+        return factorize(self.matrix).solve(b)
 
 
 @dataclass(frozen=True)
@@ -891,7 +891,7 @@ class FemSkfem(LagrangeFem):
             A = (self.M / h + theta * self.stiffness(new)).tocsr()
             E = (self.M / h - (1.0 - theta) * self.stiffness(old)).tocsr()
             A_II = A[I][:, I].tocsc()
-            solve = spla.factorized(A_II) if I.size else (lambda b: np.zeros(0))
+            solve = factorize(A_II).solve if I.size else (lambda b: np.zeros(0))
             self._factorizations += 1
             self._nnz = max(self._nnz, A_II.nnz)
             self._steppers[key] = _Stepper(h, E[I], A[I][:, D], solve, A_II.nnz)

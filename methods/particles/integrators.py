@@ -56,6 +56,7 @@ from scipy.sparse import linalg as spla
 
 from comparison.solver import ParameterError
 
+from ..linalg import factorize
 from ..schedule import intervals
 from .kernels_scipy import FusedStep
 
@@ -404,7 +405,8 @@ class Theta(Stepper):
     .. math::  (I - \\theta h L)\\,u_{n+1} = u_n + (1 - \\theta) h L u_n
                + h\\big((1 - \\theta)\\,c(t_n) + \\theta\\,c(t_n + h)\\big),
 
-    with ``I - theta h L`` factorised by sparse LU once per step size (:attr:`factorizations`).
+    with ``I - theta h L`` factorised by sparse LU once per step size (:attr:`factorizations`),
+    in the minimum-degree order of its pattern (:func:`methods.linalg.factorize`).
     """
 
     linear_only = True
@@ -419,12 +421,13 @@ class Theta(Stepper):
     def _lu(self, h: float) -> Any:
         key = round(h / self.dt, 9)
         if key not in self.lus:
-            self.lus[key] = spla.splu(sparse.csc_matrix(self.eye - self.theta * h * self.L))
+            self.lus[key] = factorize(self.eye - self.theta * h * self.L)
         return self.lus[key]
 
     def step(self, t: float, u: FloatArray, h: float) -> FloatArray:
         theta, c = self.theta, self.system.c
-        rhs = u + h * (1 - theta) * (self.L @ u) + h * ((1 - theta) * c(t) + theta * c(t + h))
+        explicit = u + h * (1 - theta) * (self.L @ u) if theta < 1 else u
+        rhs = explicit + h * ((1 - theta) * c(t) + theta * c(t + h))
         self.steps += 1
         return self._lu(h).solve(rhs)
 
