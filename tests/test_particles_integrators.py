@@ -781,3 +781,24 @@ def test_affine_rows_are_chunked_and_checked(monkeypatch: pytest.MonkeyPatch) ->
                        stability_operator=rows.L, affine_at=lambda ts: np.zeros((40, ts.size)))
     with pytest.raises(ValueError, match=r"shape \(40, 3\), expected .* \(3, 40\)"):
         list(affine_rows(bad, 0.0, 1e-3, 3))
+
+
+def test_the_scipy_estimate_makes_no_copy_of_the_operators_weights() -> None:
+    # a 3D operator stores ~125 weights a row, the estimate's vectors one: a copy of the weights
+    # (np.abs(A.data) was 1 GiB of the set-up's peak at 10^6 particles) peaks at 8 bytes a weight
+    # (1.01 of the weights' bytes measured); without it 0.04 (the vectors, the diagonal, the products)
+    import tracemalloc
+
+    from comparison import get_problem, get_solver
+
+    solver = get_solver("fo-ssph")()
+    solver.setup(get_problem("cube-3d"), 16, backend="scipy")
+    L = sparse.csr_matrix(solver.system.stability_operator)
+    dominant_eigenvalue(L)  # first calls (imports, caches) outside the measurement
+    tracemalloc.start()
+    try:
+        dominant_eigenvalue(L)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)

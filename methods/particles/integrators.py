@@ -598,8 +598,9 @@ def _lanczos_update() -> Callable[[FloatArray, FloatArray, FloatArray, float], t
 
 
 def _largest(A: sparse.spmatrix) -> float:
-    """The largest stored weight of ``A`` in modulus (a compiled layout's ``scale``)."""
-    return float(np.max(np.abs(A.data), initial=0.0))
+    """The largest stored weight of ``A`` in modulus (a compiled layout's ``scale``), without a copy
+    of the weights (``abs(A.data)`` was 1 GiB of a 3D set-up's peak at 10^6 particles)."""
+    return float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
 
 
 def start_vector(n: int, seed: int = 0) -> FloatArray:

@@ -1193,7 +1193,7 @@ class CompiledEuler:
         self.nnz = A.nnz
         self.rtol = float(rtol)
         #: the largest weight in modulus (the scale of the diagonal: the Lanczos steps' ``h`` is its inverse)
-        self.scale = float(np.max(np.abs(A.data), initial=0.0))
+        self.scale = float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
         self.all_offsets = offsets = np.unique(offs)
