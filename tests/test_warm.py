@@ -15,7 +15,8 @@ pytest.importorskip("numba")
 ROOT = Path(__file__).resolve().parents[1]
 
 #: a fresh process: the numba kernels compiled in it (not loaded from the cache) while it sets up and solves
-#: particle runs beyond the warm-up's own (other resolutions; the step unset and given; a jittered set)
+#: particle runs beyond the warm-up's own (other resolutions; the step unset and given; a jittered set; the scipy
+#: back end, whose stability estimate still takes the compiled start and update)
 FIRST_RUNS = """
 import json
 from numba.core import event
@@ -32,11 +33,12 @@ from comparison import get_problem, get_solver
 for name, problem, n, params in [
         ("fo-ssph", "plate", 13, {}), ("fo-ssph", "plate", 13, {"dt": 1e-7}),
         ("msph", "plate", 13, {"distribution": "irregular", "gamma": 0.25}),
-        ("sph-brookshaw", "slab-1d", 21, {"dt": 1e-7}), ("cspm", "cube-3d", 5, {})]:
+        ("sph-brookshaw", "slab-1d", 21, {"dt": 1e-7}), ("cspm", "cube-3d", 5, {}),
+        ("fo-ssph", "plate", 13, {"backend": "scipy"})]:
     pr = get_problem(problem)
     pr = pr.with_(output_times=(1e-3 * float(pr.output_times[0]),))
     s = get_solver(name)()
-    s.setup(pr, n, backend="numba", **params)
+    s.setup(pr, n, **{"backend": "numba", **params})
     s.solve()
 print(json.dumps(sorted(set(compiled))))
 """

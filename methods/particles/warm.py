@@ -2,7 +2,8 @@
 
 ``make`` runs ``python -m methods.particles.warm`` right after ``pip install``: every kernel a
 particle run compiles on first use (the pair arrays, the CSR slots, the split Laplacian's
-product, the explicit Euler kernels in both layouts (and their one-thread variants), the Gershgorin bound, the Lanczos update)
+product, the explicit Euler kernels in both layouts (and their one-thread variants), the Gershgorin bound, the Lanczos
+steps and, for the scipy back end, the compiled start and update)
 is compiled here by tiny runs of every particle solver through the public API, so that the
 first study does not spend its first seconds compiling: from an empty cache 71 s on 2 cores, the row-segment
 layouts' Lanczos kernels compiling in a second process beside the rest (115-136 s in one). The
@@ -58,6 +59,9 @@ def compile_all() -> float:
               file=sys.stderr)
     for name in names:
         _runs(get_solver(name), get_problem, steps=(None,))
+    # the scipy back end's stability estimate (the step unset) takes the compiled start and Lanczos update
+    _runs(get_solver("fo-ssph" if "fo-ssph" in names else names[0]), get_problem, steps=(None,), backend="scipy",
+          cases=(("plate", 11, {}),))
     # the Euler kernels' one-thread variants (a pool's workers run on one thread each): one solver's
     # runs compile them for every layout, as the kernels are shared
     previous = numba.get_num_threads()
@@ -79,16 +83,18 @@ def _start_segment_lanczos() -> subprocess.Popen[bytes] | None:
         return None
 
 
-def _runs(cls: type, get_problem: Callable[[str], Any], steps: tuple[float | None, ...] = (None, 1e-9)) -> None:
-    """Tiny runs of the solver class ``cls`` on :data:`CASES`, with each step of ``steps`` (None: unset)."""
-    for problem, n, params in CASES:
+def _runs(cls: type, get_problem: Callable[[str], Any], steps: tuple[float | None, ...] = (None, 1e-9),
+          backend: str = "numba", cases: tuple[tuple[str, int, dict[str, Any]], ...] = CASES) -> None:
+    """Tiny runs of the solver class ``cls`` on ``cases`` (:data:`CASES`) with the ``backend``, with each step of
+    ``steps`` (None: unset)."""
+    for problem, n, params in cases:
         pr = get_problem(problem)
         pr = pr.with_(output_times=(1e-3 * float(pr.output_times[0]),))
         for dt in steps:
             extra = {} if dt is None else {"dt": dt}
             try:
                 solver = cls()
-                solver.setup(pr, n, backend="numba", **params, **extra)
+                solver.setup(pr, n, backend=backend, **params, **extra)
                 solver.solve()
             except Exception:  # noqa: BLE001 - a case this solver does not take: nothing to compile
                 continue
