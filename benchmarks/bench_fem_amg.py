@@ -15,13 +15,15 @@ GAMG; relative residual 1e-8, started from the previous step). Each size in a fr
    from 40^3 cells (6.9e4 unknowns) up, so that the matrix and its hierarchy are beyond the
    32 MiB L3 at every size (a CG iteration cost 79 ns an unknown at 24^3 and 32^3, 102-127 ns
    from 40^3 on, flat from there: 121, 120, 119 at 40, 48, 56);
-2. ``--mpi-size`` (64^3 cells, 2.7e5 unknowns: a size where a process's share of the work
-   outweighs the halo exchanges) under ``mpiexec -n 2`` (``.venv/bin/mpiexec`` if present)
-   against one process on the same problem: the step's speed-up (target >= 1.6 on 2 cores; a
-   machine shared with other jobs gives less; at 40^3, 6.9e4 unknowns, the exchanges and the
-   coarse AMG levels take a larger part).
+2. ``--million-size`` (100^3 cells, 1.03e6 unknowns: the issue's size; 0 skips it) on one process, its step
+   against the bare solve, set-up and peak memory (29-31 s, 1.00-1.02, 2.45-2.5 GiB on 2026-12-22);
+3. ``--mpi-size`` (by default the same 100^3; 64^3 where the 10^6 point is skipped: a size where a process's
+   share of the work outweighs the halo exchanges) under ``mpiexec -n 2`` (``.venv/bin/mpiexec`` if present)
+   against one process on the same problem: the step's speed-up (target >= 1.6 on 2 cores; a machine shared
+   with other jobs gives less; at 40^3, 6.9e4 unknowns, the exchanges and the coarse AMG levels take a larger
+   part). Points 2 and 3 take about 2.5 minutes on 2 cores.
 
-``python benchmarks/bench_fem_amg.py [--sizes 40,48,56,64] [--mpi-size 64] [--petsc "pc_type=gamg ..."]``.
+``python benchmarks/bench_fem_amg.py [--sizes 40,48,56,64] [--million-size 100] [--mpi-size N] [--petsc "pc_type=gamg ..."]``.
 """
 
 from __future__ import annotations
@@ -132,7 +134,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="40,48,56,64")
     parser.add_argument("--petsc", default=None, help="PETSc options over the defaults, e.g. 'pc_type=gamg'")
-    parser.add_argument("--mpi-size", type=int, default=64, help="cells per edge of the mpiexec -n 2 comparison")
+    parser.add_argument("--mpi-size", type=int, default=None,
+                        help="cells per edge of the mpiexec -n 2 comparison (default: --million-size, else 64)")
+    parser.add_argument("--million-size", type=int, default=100,
+                        help="cells per edge of the 10^6-unknown point, one process and mpiexec -n 2 (0: skipped)")
     parser.add_argument("--point", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.point is not None:
@@ -161,29 +166,59 @@ def main() -> None:
     for r in rows:
         r["step_per_iteration_s"] = r["step_s"] / r["iterations"]
     its = ", ".join(f"{r['iterations']:.1f}" for r in rows)
-    for key, label, reference, why in (
+    for key, label, reference, why in (() if len(rows) < 3 else (
             ("setup_s", "set-up time", False, "AMG: O(n) set-up"),
             ("step_per_iteration_s", "step time per CG iteration", False, "AMG: O(n) per V-cycle"),
             ("step_s", "step time", False, f"O(n) with bounded iterations: {its}"),
-            ("peak_mib", "peak memory", False, "AMG: O(n) hierarchy")):
+            ("peak_mib", "peak memory", False, "AMG: O(n) hierarchy"))):
         values = [r[key] for r in rows]
         figures[f"growth[{key}]"] = history.growth_line(f"3D AMG {label}", n, values, why=why, reference=reference)[0]
         figures[f"extrapolated_1e6[{key}]"] = history.extrapolate(n, values, 1e6)
-    print(f"   extrapolated to 1e6 unknowns: set-up {figures['extrapolated_1e6[setup_s]']:.1f} s, step "
-          f"{figures['extrapolated_1e6[step_s]']:.2f} s, peak {figures['extrapolated_1e6[peak_mib]'] / 1024:.2f} GiB")
-    size = args.mpi_size
-    try:
-        one = next((r for r in rows if r["N"] == size), None) or _run(size, args.petsc)
-        two = _run(size, args.petsc, processes=2)
-        speedup = one["step_s"] / two["step_s"]
-        print(f"   mpiexec -n 2 at {size}^3 ({one['dofs']} unknowns): step {two['step_s'] * 1e3:.2f} ms against "
-              f"{one['step_s'] * 1e3:.2f} ms on one process -> speed-up {speedup:.2f} (target >= 1.6): "
-              f"{history.verdict(-speedup, at_most=-1.6)}; set-up {two['setup_s']:.2f} s against {one['setup_s']:.2f} s")
-        figures["mpi2_speedup"] = speedup
-        figures["mpi2_unknowns"] = one["dofs"]
-    except (RuntimeError, subprocess.TimeoutExpired, ValueError) as err:
-        print(f"   mpiexec -n 2: not measured ({err})")
+    if len(rows) >= 3:
+        print(f"   extrapolated to 1e6 unknowns: set-up {figures['extrapolated_1e6[setup_s]']:.1f} s, step "
+              f"{figures['extrapolated_1e6[step_s]']:.2f} s, peak {figures['extrapolated_1e6[peak_mib]'] / 1024:.2f} GiB")
+    else:
+        print("   (growth lines need at least three sizes: not fitted)")
+    N = args.million_size
+    mpi_size = args.mpi_size or (N if N > 0 else 64)
+    if mpi_size != N:
+        mpi = _mpi2(mpi_size, args.petsc, rows)
+        if mpi is not None:
+            figures["mpi2_speedup"], figures["mpi2_unknowns"] = mpi
+    if N > 0:
+        try:
+            r = next((r for r in rows if r["N"] == N), None) or _run(N, args.petsc)
+        except (RuntimeError, subprocess.TimeoutExpired, ValueError) as err:
+            print(f"   {N}^3 cells: not measured ({err})")
+        else:
+            ratio = r["step_s"] / r["bare_s"]
+            print(f"   {N}^3 cells, dofs {r['dofs']:8d} (the issue's 10^6 unknowns; {r['pc']}, {r['iterations']:.1f} "
+                  f"iterations): set-up {r['setup_s']:.1f} s, step {r['step_s'] * 1e3:.1f} ms, bare KSP.solve "
+                  f"{r['bare_s'] * 1e3:.1f} ms -> step / bare {ratio:4.2f} (target <= 2): "
+                  f"{history.verdict(ratio, at_most=2.0)}; peak memory {r['peak_mib'] / 1024:.2f} GiB")
+            figures.update({"million[setup_s]": r["setup_s"], "million[step_s]": r["step_s"],
+                            "million[step_over_bare]": ratio, "million[peak_mib]": r["peak_mib"],
+                            "million[unknowns]": r["dofs"]})
+            mpi = _mpi2(N, args.petsc, [r]) if mpi_size == N else None
+            if mpi is not None:
+                figures["mpi2_speedup"], figures["mpi2_unknowns"] = mpi
     history.keep("fem_amg", figures)
+
+
+def _mpi2(size: int, petsc: str | None, rows: list[dict]) -> tuple[float, int] | None:
+    """``mpiexec -n 2`` against one process at ``size``^3 cells (the one-process run taken from ``rows`` where
+    it is there): prints the step's speed-up and returns it with the unknowns, or None where it did not run."""
+    try:
+        one = next((r for r in rows if r["N"] == size), None) or _run(size, petsc)
+        two = _run(size, petsc, processes=2)
+    except (RuntimeError, subprocess.TimeoutExpired, ValueError) as err:
+        print(f"   mpiexec -n 2 at {size}^3: not measured ({err})")
+        return None
+    speedup = one["step_s"] / two["step_s"]
+    print(f"   mpiexec -n 2 at {size}^3 ({one['dofs']} unknowns): step {two['step_s'] * 1e3:.2f} ms against "
+          f"{one['step_s'] * 1e3:.2f} ms on one process -> speed-up {speedup:.2f} (target >= 1.6): "
+          f"{history.verdict(-speedup, at_most=-1.6)}; set-up {two['setup_s']:.2f} s against {one['setup_s']:.2f} s")
+    return speedup, int(one["dofs"])
 
 
 if __name__ == "__main__":
