@@ -135,7 +135,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="40,48,56,64")
     parser.add_argument("--petsc", default=None, help="PETSc options over the defaults, e.g. 'pc_type=gamg'")
     parser.add_argument("--mpi-size", type=int, default=None,
-                        help="cells per edge of the mpiexec -n 2 comparison (default: --million-size, else 64)")
+                        help="cells per edge of the mpiexec -n 2 comparison (default: --million-size, else 64; "
+                             "0: skipped)")
     parser.add_argument("--million-size", type=int, default=100,
                         help="cells per edge of the 10^6-unknown point, one process and mpiexec -n 2 (0: skipped)")
     parser.add_argument("--point", type=int, default=None, help=argparse.SUPPRESS)
@@ -180,8 +181,8 @@ def main() -> None:
     else:
         print("   (growth lines need at least three sizes: not fitted)")
     N = args.million_size
-    mpi_size = args.mpi_size or (N if N > 0 else 64)
-    if mpi_size != N:
+    mpi_size = args.mpi_size if args.mpi_size is not None else (N if N > 0 else 64)
+    if mpi_size > 0 and mpi_size != N:
         mpi = _mpi2(mpi_size, args.petsc, rows)
         if mpi is not None:
             figures["mpi2_speedup"], figures["mpi2_unknowns"] = mpi
@@ -189,7 +190,7 @@ def main() -> None:
         try:
             r = next((r for r in rows if r["N"] == N), None) or _run(N, args.petsc)
         except (RuntimeError, subprocess.TimeoutExpired, ValueError) as err:
-            print(f"   {N}^3 cells: not measured ({err})")
+            print(f"   {N}^3 cells: not measured ({err})" + ("; mpiexec -n 2 there: skipped" if mpi_size == N else ""))
         else:
             ratio = r["step_s"] / r["bare_s"]
             print(f"   {N}^3 cells, dofs {r['dofs']:8d} (the issue's 10^6 unknowns; {r['pc']}, {r['iterations']:.1f} "

@@ -24,4 +24,5 @@ def factorize(A: sp.spmatrix) -> Any:
     2.2-2.6 times faster, scikit-fem's P2 at 41 x 41 2 times, P1 at 81 x 81 and 161 x 161 1.1 and
     1.3 times; the particle operators of smaller stencils (sph-brookshaw, cspm, msph) alike.
     """
-    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=1.0,
+                     options={"SymmetricMode": True})

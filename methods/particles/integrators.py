@@ -426,7 +426,7 @@ class Theta(Stepper):
 
     def step(self, t: float, u: FloatArray, h: float) -> FloatArray:
         theta, c = self.theta, self.system.c
-        explicit = u + h * (1 - theta) * (self.L @ u) if theta < 1 else u
+        explicit = u + h * (1 - theta) * (self.L @ u) if theta != 1.0 else u
         rhs = explicit + h * ((1 - theta) * c(t) + theta * c(t + h))
         self.steps += 1
         return self._lu(h).solve(rhs)

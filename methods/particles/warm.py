@@ -33,7 +33,8 @@ CASES = (
 
 def compile_all() -> float:
     """Set up and solve every registered particle solver on :data:`CASES` with the numba back end
-    (a short march); returns the seconds it took. A solver that refuses a case is passed over."""
+    (a short march), and one with the scipy back end; returns the seconds it took. A solver that refuses a
+    case is passed over."""
     from comparison import get_problem, get_solver, list_solvers
     from comparison.executors import default_workers
     from methods.particles.integrators import numba_available
