@@ -802,3 +802,27 @@ def test_the_scipy_estimate_makes_no_copy_of_the_operators_weights() -> None:
     finally:
         tracemalloc.stop()
     assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)
+
+
+def test_the_gershgorin_bound_by_scipy_takes_its_operator_in_chunks_of_rows(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the bound of the scipy back end (a given step) sums over chunks of rows: the same bounds to round-off
+    # with chunks of 4096 entries as in one chunk, and temporaries a chunk's size (the whole operator's before:
+    # a row array, a mask and a copy of the weights, 3.1 times the weights' bytes measured; 0.07 in chunks)
+    import tracemalloc
+
+    import methods.particles.integrators as integrators
+    from comparison import get_problem, get_solver
+
+    solver = get_solver("fo-ssph")()
+    solver.setup(get_problem("cube-3d"), 16, backend="scipy")
+    L = sparse.csr_matrix(solver.system.stability_operator)
+    whole = gershgorin_bounds(L)
+    monkeypatch.setattr(integrators, "GERSHGORIN_CHUNK", 4096)
+    assert np.allclose(gershgorin_bounds(L), whole, rtol=1e-12)  # the same sums, their order changed
+    tracemalloc.start()
+    try:
+        gershgorin_bounds(L)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)

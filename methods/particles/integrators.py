@@ -877,13 +877,37 @@ def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, fl
         return kernel.gershgorin()  # type: ignore[no-any-return]
     A = sparse.csr_matrix(A)
     n = A.shape[0]
-    rows = np.repeat(np.arange(n), np.diff(A.indptr))
-    on = A.indices == rows
-    d = np.bincount(rows[on], weights=A.data[on], minlength=n)
-    a = 0.5 * np.abs(A.data)
-    a[on] = 0.0
-    radius = np.bincount(rows, weights=a, minlength=n) + np.bincount(A.indices, weights=a, minlength=n)
+    d, own, mirror = np.zeros(n), np.zeros(n), np.zeros(n)  # the diagonal, the half radii of A and of A^T
+    for r0, r1 in _row_chunks(A.indptr, GERSHGORIN_CHUNK):  # the temporaries a chunk's size, not the operator's
+        s, e = A.indptr[r0], A.indptr[r1]
+        rows = np.repeat(np.arange(r0, r1), np.diff(A.indptr[r0:r1 + 1]))
+        cols, a = A.indices[s:e], A.data[s:e]
+        on = cols == rows
+        d[r0:r1] += np.bincount(rows[on] - r0, weights=a[on], minlength=r1 - r0)
+        a = 0.5 * np.abs(a)
+        a[on] = 0.0
+        own[r0:r1] += np.bincount(rows - r0, weights=a, minlength=r1 - r0)
+        mirror += np.bincount(cols, weights=a, minlength=n)
+    radius = own + mirror
     return float(np.min(d - radius)), float(np.max(d + radius))
+
+
+#: stored entries of the operator a chunk of :func:`gershgorin_bounds` takes at most (beyond one row's): its
+#: temporaries about 25 bytes an entry (3.1 times the weights' bytes measured), 26 MB a chunk, where the whole
+#: operator's took about 3.5 GiB at 10^6 particles in 3D
+GERSHGORIN_CHUNK = 1 << 20
+
+
+def _row_chunks(indptr: npt.NDArray[np.integer], entries: int) -> Iterator[tuple[int, int]]:
+    """Consecutive row ranges ``[r0, r1)`` covering every row, each of at most ``entries`` stored entries
+    (or one row, where a row has more)."""
+    n = indptr.size - 1
+    r0 = 0
+    while r0 < n:
+        r1 = int(np.searchsorted(indptr, indptr[r0] + entries, side="right")) - 1
+        r1 = min(n, max(r1, r0 + 1))
+        yield r0, r1
+        r0 = r1
 
 
 def stability_estimate(system: SemiDiscrete, dt: float | None = None, method: str = "euler") -> StabilityEstimate:
