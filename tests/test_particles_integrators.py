@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from scipy import sparse
@@ -382,14 +384,15 @@ def test_the_step_limit_is_within_the_true_one_for_every_seed_on_the_jittered_di
     uniform in [-1/2, 1/2) seed 13 stopped at the 12th step with the limit 3.57 % too long, beyond the
     margin of then (2 %) and of now (3 %); with no entry of the start near zero every seed of 24 keeps the
     limit within the true one, and within 9 % of it (the margin, the rule's residual, the symmetric part)."""
-    from methods.particles.integrators import LANCZOS_MARGIN, _farther, _lanczos, _largest, _ProductLanczos, start_weights
+    from methods.particles.integrators import LANCZOS_MARGIN, _farther, _lanczos, _ProductLanczos, start_weights
+    from methods.particles.lanczos import largest_weight
 
     L = _particle_operator("so-ssph", "disk-2d", 31, distribution="irregular", gamma=0.25)
     ev = np.linalg.eigvals(L.toarray())
     assert ev.real.max() < 0.0
     true = min(stable_step("euler", complex(x)) for x in ev)
     H = (0.5 * (L + L.T)).tocsr()
-    weights = start_weights(L.diagonal(), _largest(L))  # as dominant_eigenvalue weighs scipy's start
+    weights = start_weights(L.diagonal(), largest_weight(L))  # as dominant_eigenvalue weighs scipy's start
     ratios = []
     for seed in range(24):
         steps = _ProductLanczos(lambda v: H @ v, L.shape[0], seed=seed, weights=weights)
@@ -787,42 +790,33 @@ def test_the_scipy_estimate_makes_no_copy_of_the_operators_weights() -> None:
     # a 3D operator stores ~125 weights a row, the estimate's vectors one: a copy of the weights
     # (np.abs(A.data) was 1 GiB of the set-up's peak at 10^6 particles) peaks at 8 bytes a weight
     # (1.01 of the weights' bytes measured); without it 0.04 (the vectors, the diagonal, the products)
+    L = _particle_operator("fo-ssph", "cube-3d", 16)
+    dominant_eigenvalue(L)  # first calls (imports, caches) outside the measurement
+    peak = _peak_allocation(lambda: dominant_eigenvalue(L))
+    assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)
+
+
+def _peak_allocation(f: Callable[[], object]) -> int:
+    """The peak of the memory ``f()`` allocates (tracemalloc: numpy's arrays included), in bytes."""
     import tracemalloc
 
-    from comparison import get_problem, get_solver
-
-    solver = get_solver("fo-ssph")()
-    solver.setup(get_problem("cube-3d"), 16, backend="scipy")
-    L = sparse.csr_matrix(solver.system.stability_operator)
-    dominant_eigenvalue(L)  # first calls (imports, caches) outside the measurement
     tracemalloc.start()
     try:
-        dominant_eigenvalue(L)
-        peak = tracemalloc.get_traced_memory()[1]
+        f()
+        return int(tracemalloc.get_traced_memory()[1])
     finally:
         tracemalloc.stop()
-    assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)
 
 
 def test_the_gershgorin_bound_by_scipy_takes_its_operator_in_chunks_of_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     # the bound of the scipy back end (a given step) sums over chunks of rows: the same bounds to round-off
     # with chunks of 4096 entries as in one chunk, and temporaries a chunk's size (the whole operator's before:
     # a row array, a mask and a copy of the weights, 3.1 times the weights' bytes measured; 0.07 in chunks)
-    import tracemalloc
-
     import methods.particles.integrators as integrators
-    from comparison import get_problem, get_solver
 
-    solver = get_solver("fo-ssph")()
-    solver.setup(get_problem("cube-3d"), 16, backend="scipy")
-    L = sparse.csr_matrix(solver.system.stability_operator)
+    L = _particle_operator("fo-ssph", "cube-3d", 16)
     whole = gershgorin_bounds(L)
     monkeypatch.setattr(integrators, "GERSHGORIN_CHUNK", 4096)
     assert np.allclose(gershgorin_bounds(L), whole, rtol=1e-12)  # the same sums, their order changed
-    tracemalloc.start()
-    try:
-        gershgorin_bounds(L)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+    peak = _peak_allocation(lambda: gershgorin_bounds(L))
     assert peak < 0.25 * L.data.nbytes, (peak, L.data.nbytes)

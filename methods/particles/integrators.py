@@ -597,12 +597,6 @@ def _lanczos_update() -> Callable[[FloatArray, FloatArray, FloatArray, float], t
     return numba.njit(cache=True, nogil=True, fastmath={"contract"})(_lanczos_update_py)  # type: ignore[no-any-return]
 
 
-def _largest(A: sparse.spmatrix) -> float:
-    """The largest stored weight of ``A`` in modulus (a compiled layout's ``scale``), without a copy
-    of the weights (``abs(A.data)`` was 1 GiB of a 3D set-up's peak at 10^6 particles)."""
-    return float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
-
-
 def start_vector(n: int, seed: int = 0) -> FloatArray:
     """The Lanczos start: a random sign times a magnitude uniform in ``[1/2, 1]``, ``u_i - 1`` where
     ``u_i < 1/2`` and ``u_i`` elsewhere, ``u_i`` uniform in ``[0, 1)`` from splitmix64 of ``(seed, i)``
@@ -797,7 +791,9 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
 
     @functools.cache
     def weights() -> FloatArray:  # the start's weights for scipy's products (once, where they are used)
-        return start_weights(A.diagonal(), _largest(A))
+        from .lanczos import largest_weight
+
+        return start_weights(A.diagonal(), largest_weight(A))
 
     def product_h(v: FloatArray) -> FloatArray:  # scipy's product by the symmetric part (A^T: A's CSC view)
         w = A @ v

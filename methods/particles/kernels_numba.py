@@ -47,7 +47,7 @@ import numpy.typing as npt
 from numba import prange
 from scipy import sparse
 
-from .lanczos import START_LEVELS, START_POWER, lanczos_status
+from .lanczos import START_LEVELS, START_POWER, lanczos_status, largest_weight
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -1193,7 +1193,7 @@ class CompiledEuler:
         self.nnz = A.nnz
         self.rtol = float(rtol)
         #: the largest weight in modulus (the scale of the diagonal: the Lanczos steps' ``h`` is its inverse)
-        self.scale = float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
+        self.scale = largest_weight(A)
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
         offs = A.indices.astype(np.int64) - rows
         self.all_offsets = offsets = np.unique(offs)

@@ -34,6 +34,13 @@ except ImportError:  # pragma: no cover - numba is a dependency; the fallback ke
 #: found 3.57 % weighted, 1.37 % with the magnitudes of today (``LANCZOS_MARGIN``'s notes). A power of 8 takes
 #: fewer steps still but is less safe (2.9 % too long on the jittered composite slab, six seeds)
 START_POWER, START_LEVELS = 4, 64
+
+
+def largest_weight(A) -> float:  # type: ignore[no-untyped-def]
+    """The largest stored weight of the sparse ``A`` in modulus, the ``s`` of the start's levels (above) and the
+    scale of the Lanczos steps' ``h``, without a copy of the weights (``abs(A.data)`` was 1 GiB of a 3D set-up's
+    peak at 10^6 particles)."""
+    return float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
 BISECTIONS = 64
