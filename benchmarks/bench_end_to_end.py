@@ -8,8 +8,9 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    and ``fo-ssph`` operators (lattice, h = 1.1 dx; 81 x 81 to 321 x 321), and ``sph-brookshaw``
    and ``msph`` on the set jittered by 0.25 at 161 x 161 (fo-ssph and cspm refuse such sets:
    their operators have eigenvalues of positive real part there), msph's also in CSR (as the kernel
-   stores a set whose order leaves too many offsets), best of 5, alternately with
-   20 steps of the numba kernel (best of 5).
+   stores a set whose order leaves too many offsets), alternately with 20 steps of the numba kernel,
+   each the best of as many rounds as fit about 0.4 s (5 to 60: on the small sets a round takes a
+   millisecond, and the best of 5 there varied by 20-40 % between runs).
    Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: one
    compiled call; a non-symmetric operator told apart by a sample of mirror weights, its symmetric
    part laid out once, then Lanczos steps that cost about what Euler steps do). Its growth against
@@ -62,6 +63,9 @@ MILLION = "--million" in sys.argv
 #: (a parallel region's launch, a few us) nor cache residency of the smallest size bend the line
 GROWTH_SIZES = (321, 641, 1001)
 GROWTH_WHY = "linear; 321-1001 a side, beyond L2"
+#: section 1's rounds (an estimate, a check and 20 steps each) a case takes at most, and the seconds they may
+#: take: the best of many where a round is short (81 x 81: about 1 ms), of 5 where it is long (1001 x 1001)
+STABILITY_ROUNDS, STABILITY_SECONDS = 60, 0.4
 
 
 
@@ -98,7 +102,11 @@ def stability() -> None:
         stepper = E.stepper(u)
         stepper.advance(c, 1e-12, 40)  # the thread chooser times both counts
         est = check = steps20 = np.inf
-        for _ in range(5):  # alternately, so that all see the same load (best of 5: a large n's first calls fault pages in)
+        rounds, spent = 0, 0.0
+        while rounds < 5 or (rounds < STABILITY_ROUNDS and spent < STABILITY_SECONDS):  # alternately, so that all
+            # see the same load (at least 5 rounds: a large n's first calls fault pages in)
+            t_round = time.perf_counter()
+            rounds += 1
             system.stability = None
             est = min(est, history.best_time(functools.partial(stability_estimate, system), 1))
             found = system.stability
@@ -107,12 +115,14 @@ def stability() -> None:
             check = min(check, history.best_time(functools.partial(stability_estimate, system, dt, "euler"), 1))
             checked = system.stability
             steps20 = min(steps20, history.best_time(functools.partial(stepper.advance, c, 1e-12, 20), 1))
+            spent += (time.perf_counter() - t_round) if rounds > 1 else 0.0  # (the first: kernels loaded, pages faulted)
         tag = f"{name} {N}" + (" jitter" if params else "") + (" csr" if csr else "")
         ratio, ratio_check = est / steps20, check / steps20
         print(f"   {tag:24s} n={E.n:7d} {E.format:8s} 20 steps {steps20 * 1e3:7.2f} ms; check of a given dt "
               f"{check * 1e3:6.2f} ms ({checked.how}), ratio {ratio_check:5.2f} (target <= 1): "
               f"{history.verdict(ratio_check, at_most=1.0)}; estimate with dt unset {est * 1e3:6.2f} ms ({found.how}, "
-              f"{found.iterations:2d} products), ratio {ratio:5.2f}: {history.verdict(ratio, at_most=1.0)}")
+              f"{found.iterations:2d} products), ratio {ratio:5.2f}: {history.verdict(ratio, at_most=1.0)} "
+              f"(best of {rounds})")
         key = tag.replace(" ", "_")
         FIGURES[f"stability_s[{key}]"] = est
         FIGURES[f"stability_over_20_steps[{key}]"] = ratio

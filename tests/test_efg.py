@@ -8,6 +8,7 @@ from functools import partial
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from support import Run, build, convergence, sine_problem
 from support import run as run_solver
 
@@ -318,7 +319,6 @@ def test_registry_parameters_and_support():
 
 # -- the LU ordering ---------------------------------------------------------------------------
 def test_nested_dissection_is_a_permutation_with_each_separator_after_its_halves():
-    import scipy.sparse as sp
     from scipy.spatial import cKDTree
 
     from methods.efg.ordering import nested_dissection
@@ -362,3 +362,18 @@ def test_orderings_give_the_same_solution(bc):
         # the same systems solved, round-off apart: measured 3e-12 (lagrange), 1.5e-10 with the penalty's 1e6
         # (its conditioning times the unit round-off)
         assert np.abs(values - ref).max() < (1e-10 if bc == "lagrange" else 1e-8) * np.abs(ref).max()
+
+
+def test_the_saddle_point_of_an_operator_without_weights_keeps_its_constraints() -> None:
+    """``max |A_ij|`` scales the multipliers' rows; with no weights (zero conductivity and capacity) the scale
+    is 1, where the maximum raised on the empty array (and an all-zero one scaled the constraints to zero)."""
+    s = built(get_problem("plate"), 11)
+    n = s.n
+    C = s.C.tocsr()
+    for A in (sp.csr_matrix((n, n)), sp.csr_matrix((np.zeros(3), (np.arange(3), np.arange(3))), shape=(n, n))):
+        S, scale = s._system(A)
+        assert scale == 1.0
+        # the constraint block [C, 0] as it was given: the multipliers' rows at scale 1
+        assert abs(S.tocsr()[n:, :n] - C).max() == 0.0
+    S, scale = s._system(s.K)
+    assert scale == abs(s.K).max()  # the largest weight in modulus, as before

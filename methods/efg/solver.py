@@ -872,7 +872,7 @@ class EFGSolver(Solver):
         A = A.tocoo()
         Cc = C.tocoo()
         n, m = self.n, C.shape[0]
-        scale = float(np.abs(A.data).max())
+        scale = _multiplier_scale(A.data)
         rows = np.concatenate([A.row, Cc.row + n, Cc.col])
         cols = np.concatenate([A.col, Cc.col, Cc.row + n])
         data = np.concatenate([A.data, scale * Cc.data, scale * Cc.data])
@@ -919,7 +919,7 @@ class EFGSolver(Solver):
         if self.params["bc"] == "penalty":
             beta = self.params["penalty"] * self._kmax
             return layout.assemble([A, beta * fixed]), beta
-        scale = float(np.abs(A).max())
+        scale = _multiplier_scale(A)
         return layout.assemble([A, scale * fixed, scale * fixed]), scale
 
     def _solve_patterned(self, A: FloatArray, b: FloatArray, g: FloatArray) -> FloatArray:
@@ -1063,3 +1063,11 @@ class EFGSolver(Solver):
             f"efg: {self.params['nonlinear_solver']} did not converge at t={t_new:g} in {self.params['max_iterations']} "
             f"iterations (last update {change:.3e}, tolerance {tol:g}); reduce dt or raise max_iterations"
         )
+
+
+def _multiplier_scale(data: FloatArray) -> float:
+    """The saddle point's scale of its multipliers' rows: the largest ``|A_ij|`` of the weights ``data`` (without
+    a copy of them), or 1 where there is none or all are zero (zero conductivity and capacity: ``max |A_ij|`` raised
+    on the empty array, or scaled the constraints away)."""
+    scale = float(max(data.max(), -data.min())) if data.size else 0.0
+    return scale if scale > 0.0 else 1.0
