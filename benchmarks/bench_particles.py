@@ -14,7 +14,8 @@
    compiled kernel of :mod:`methods.particles.kernels_numba`, all steps in one call) and the
    plain loop ``u + dt (L u + c)``, against the memory-traffic bound of its operator: the bytes
    a step with ``L`` as assembled moves (scipy CSR and four vectors) over the triad bandwidth
-   (BLAS ``daxpy``, 2 threads, 24 bytes per element, arrays far beyond the caches) measured in
+   (``y += a x`` compiled on numba's 2 threads, as STREAM's triad, 24 bytes per element, arrays far beyond the
+   caches; not BLAS, whose threads spin after a call and slowed the kernel timed next) measured in
    this run, alternately with the kernel. Beside it, two stricter ratios: the same bytes over a
    triad at their own working set (cache-resident at 81 x 81), and the bytes each backend
    stores its operator in ("own") over a triad at theirs, which shows how close a kernel is to
@@ -30,7 +31,9 @@
    vectors (14, 28 and 68 MB) cross the L3 between 632 and 1001, so its line over these sizes
    still mixes regimes (its memory-bound range starts near 1e6 rows: three sizes there would
    cost minutes), and it is the most disturbed by a second process on this 2-core machine (its
-   thread count is chosen by timing): 0.71 and 1.23 in two runs. **2b** does the same in 3D:
+   thread count is chosen by timing): 0.71 and 1.23 in two runs, while the triads were BLAS's, whose
+   spinning threads made its thread chooser take one thread (found 2026-12-22; the triads are compiled now).
+   **2b** does the same in 3D:
    the sph and fo-ssph operators of ``cube-3d`` at 40^3 and 64^3 particles (issue 15: a 3D step
    within 1.5x the bound, as in 2D).
 3. The plate, 81 x 81, h = 1.1 dx, dt = 1e-5, to t = 0.5 (50 000 steps): ``fo-ssph``'s
@@ -123,17 +126,37 @@ def _triad_arrays(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.random.default_rng(0).random(n), np.random.default_rng(1).random(n)
 
 
-def triad_bandwidth(n: int, repeats: int = 7) -> float:
-    """Bytes per second of ``y <- a x + y`` (BLAS daxpy: read x, read y, write y)."""
-    from scipy.linalg.blas import daxpy
+@functools.cache
+def _triad_kernel():  # type: ignore[no-untyped-def]
+    """``y <- y + a x`` repeated ``repeats`` times on numba's threads (as STREAM's OpenMP triad; the same 45 GB/s
+    as BLAS's ``daxpy`` at 2^25 elements here, where each thread's share as a loop of its own took 34), compiled
+    once a process. Not BLAS: OpenBLAS's threads spin for a while after
+    each call, and a 2-thread step timed right after one took 4 times as long (5.4 ms against 1.35 at 40^3 in
+    3D), so that the step's thread chooser took one thread for the rest of the section (2026-12-22: 448 x 448
+    in 2D at 0.81 ms a step on one thread, 1.37 on two)."""
+    import numba
+    from numba import prange
 
+    @numba.njit(parallel=True, nogil=True)
+    def triad(x, y, a, repeats):  # pragma: no cover - compiled
+        for _ in range(repeats):
+            for i in prange(x.size):
+                y[i] += a * x[i]
+
+    return triad
+
+
+def triad_bandwidth(n: int, repeats: int = 7) -> float:
+    """Bytes per second of ``y <- a x + y`` (read x, read y, write y) on all of numba's threads, the threads the
+    kernels run on (:func:`_triad_kernel`)."""
     x, y = _triad_arrays(n)
+    triad = _triad_kernel()
     inner = max(1, int(2e7 // n))
+    triad(x[:8], y[:8], 1e-9, 1)  # (compiled before the clock)
     best = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
-        for _ in range(inner):
-            daxpy(x, y, a=1e-9)
+        triad(x, y, 1e-9, inner)
         best = min(best, (time.perf_counter() - t) / inner)
     return 24.0 * n / best
 
@@ -310,7 +333,7 @@ def assembly() -> None:
 def step_costs() -> None:
     print("\n2. explicit Euler step vs the memory-traffic bound of its operator")
     print("   bound = bytes of L as assembled (scipy CSR: 12 bytes per non-zero + row pointers) and four vectors")
-    print("   over the triad bandwidth (BLAS daxpy, 2 threads, 24 bytes per element, arrays far beyond the caches);")
+    print("   over the triad bandwidth (y += a x compiled, 2 threads, 24 bytes per element, arrays far beyond the caches);")
     print("   beside it the same bytes over a triad at their own working set (cache-resident at 81 x 81), and the")
     print("   bytes the backend stores its operator in ('own'; numba 'stencil': each run of equal lattice rows once)")
     print("   over a triad at theirs. Kernel and triads timed alternately, best of 15 (5 rounds of 3); step/bound is")
