@@ -130,10 +130,10 @@ def _triad_arrays(n: int) -> tuple[np.ndarray, np.ndarray]:
 def _triad_kernel():  # type: ignore[no-untyped-def]
     """``y <- y + a x`` repeated ``repeats`` times on numba's threads (as STREAM's OpenMP triad; the same 45 GB/s
     as BLAS's ``daxpy`` at 2^25 elements here, where each thread's share as a loop of its own took 34), compiled
-    once a process. Not BLAS: OpenBLAS's threads spin for a while after
-    each call, and a 2-thread step timed right after one took 4 times as long (5.4 ms against 1.35 at 40^3 in
-    3D), so that the step's thread chooser took one thread for the rest of the section (2026-12-22: 448 x 448
-    in 2D at 0.81 ms a step on one thread, 1.37 on two)."""
+    once a process. Not BLAS: OpenBLAS's threads spin for a while after each call, and a 2-thread step timed
+    right after one took 4 times as long (5.4 ms against 1.35 at 40^3 in 3D), so that the step's thread chooser
+    took one thread for the rest of the section (2026-12-22, 448 x 448 in 2D: it had timed 0.81 ms a step on one
+    thread and 1.37 on two, where two take 0.40 undisturbed)."""
     import numba
     from numba import prange
 

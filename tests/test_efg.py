@@ -365,8 +365,9 @@ def test_orderings_give_the_same_solution(bc):
 
 
 def test_the_saddle_point_of_an_operator_without_weights_keeps_its_constraints() -> None:
-    """``max |A_ij|`` scales the multipliers' rows; with no weights (zero conductivity and capacity) the scale
-    is 1, where the maximum raised on the empty array (and an all-zero one scaled the constraints to zero)."""
+    """``max |A_ij|`` scales the multipliers' rows; on a matrix without weights (not a valid problem's, whose
+    conductivity and capacity are positive) the scale is 1, where the maximum raised on the empty array and an
+    all-zero one scaled the constraints to zero."""
     s = built(get_problem("plate"), 11)
     n = s.n
     C = s.C.tocsr()

@@ -1067,7 +1067,8 @@ class EFGSolver(Solver):
 
 def _multiplier_scale(data: FloatArray) -> float:
     """The saddle point's scale of its multipliers' rows: the largest ``|A_ij|`` of the weights ``data`` (without
-    a copy of them), or 1 where there is none or all are zero (zero conductivity and capacity: ``max |A_ij|`` raised
-    on the empty array, or scaled the constraints away)."""
+    a copy of them), or 1 where there is none or all are zero (a valid problem's operator always has some, since
+    conductivity and capacity are positive; on an empty one ``max |A_ij|`` raised, and a zero scale would drop the
+    constraints)."""
     scale = float(max(data.max(), -data.min())) if data.size else 0.0
     return scale if scale > 0.0 else 1.0
