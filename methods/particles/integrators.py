@@ -789,11 +789,14 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
         A = sparse.csr_matrix(A)
     scale = kernel.scale if kernel is not None else 0.0
 
-    @functools.cache
-    def weights() -> FloatArray:  # the start's weights for scipy's products (once, where they are used)
-        from .lanczos import largest_weight
+    kept: list[FloatArray] = []  # (not functools.cache: its wrapper, made at every call, took 3 us, a quarter step at 81 x 81)
 
-        return start_weights(A.diagonal(), largest_weight(A))
+    def weights() -> FloatArray:  # the start's weights for scipy's products (once, where they are used)
+        if not kept:
+            from .lanczos import largest_weight
+
+            kept.append(start_weights(A.diagonal(), largest_weight(A)))
+        return kept[0]
 
     def product_h(v: FloatArray) -> FloatArray:  # scipy's product by the symmetric part (A^T: A's CSC view)
         w = A @ v
@@ -838,23 +841,31 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     return _farther(lo - r_lo, hi + r_hi) * (1.0 + LANCZOS_MARGIN), how, products
 
 
-@contextlib.contextmanager
-def _threads(kernel: Any) -> Iterator[None]:
+class _threads:  # noqa: N801 - used as a function: ``with _threads(kernel):``
     """numba's thread count set, for the block, to the one ``kernel``'s steps run fastest with (its
-    :class:`~.kernels_numba.ThreadChooser`: on a shared machine one thread may beat two)."""
-    import numba
+    :class:`~.kernels_numba.ThreadChooser`: on a shared machine one thread may beat two). A class, not a
+    ``contextlib`` generator, whose machinery took 2 of its 5.7 us (a step at 81 x 81 is 12)."""
 
-    chooser = kernel.threads
-    previous = numba.get_num_threads()
-    wanted = chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0]
-    changed = wanted != previous  # (set only then: each call costs a few microseconds, a step at 81 x 81 40-60)
-    if changed:
-        numba.set_num_threads(wanted)
-    try:
-        yield
-    finally:
-        if changed:
-            numba.set_num_threads(previous)
+    __slots__ = ("previous", "wanted")
+
+    def __init__(self, kernel: Any) -> None:
+        import numba
+
+        chooser = kernel.threads
+        self.previous = numba.get_num_threads()
+        self.wanted = chooser.best() if len(chooser.per_step) == len(chooser.options) else chooser.options[0]
+
+    def __enter__(self) -> None:
+        if self.wanted != self.previous:  # (set only then: each call costs a few microseconds)
+            import numba
+
+            numba.set_num_threads(self.wanted)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.wanted != self.previous:
+            import numba
+
+            numba.set_num_threads(self.previous)
 
 
 def gershgorin_bounds(A: sparse.spmatrix, kernel: Any = None) -> tuple[float, float]:
