@@ -1,4 +1,4 @@
-"""Sparse LU for the implicit steps of the particle methods and scikit-fem.
+"""Sparse LU for the implicit steps of the particle methods and scikit-fem, and the scale of a matrix's weights.
 
 Their systems (``I - theta h L`` on a particle operator's pairs, ``M / h + theta K`` on a mesh,
 a Newton step's Jacobian) have a symmetric pattern, where SuperLU's default column order
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -26,3 +28,9 @@ def factorize(A: sp.spmatrix) -> Any:
     """
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=1.0,
                      options={"SymmetricMode": True})
+
+
+def largest_modulus(values: npt.NDArray[np.float64]) -> float:
+    """The largest ``|v|`` of ``values`` (a matrix's stored weights), 0 for none, without the copy that
+    ``abs(values)`` makes (1 GiB of a 3D particle set-up's peak at 10^6 particles)."""
+    return float(max(values.max(), -values.min())) if values.size else 0.0

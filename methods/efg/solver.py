@@ -46,6 +46,7 @@ from comparison.solver import ParameterError, Solver
 from comparison.timestep import fixed_step, implicit_step
 
 from ..fem_common import TIME_INTEGRATORS, march
+from ..linalg import largest_modulus
 from .assembly import CellPattern, SparseSum, SumPattern, assemble_cells, cell_blocks, sum_sparse
 from .mls import BASES, SUPPORTS, WEIGHTS, hat_functions, mls_shape_functions, pad_neighbours, query_neighbours, shape_matrix
 from .ordering import ORDERINGS, factorize, system_order
@@ -872,7 +873,7 @@ class EFGSolver(Solver):
         A = A.tocoo()
         Cc = C.tocoo()
         n, m = self.n, C.shape[0]
-        scale = _multiplier_scale(A.data)
+        scale = largest_modulus(A.data) or 1.0  # (1 without weights: a zero scale would drop the constraints)
         rows = np.concatenate([A.row, Cc.row + n, Cc.col])
         cols = np.concatenate([A.col, Cc.col, Cc.row + n])
         data = np.concatenate([A.data, scale * Cc.data, scale * Cc.data])
@@ -919,7 +920,7 @@ class EFGSolver(Solver):
         if self.params["bc"] == "penalty":
             beta = self.params["penalty"] * self._kmax
             return layout.assemble([A, beta * fixed]), beta
-        scale = _multiplier_scale(A)
+        scale = largest_modulus(A) or 1.0  # (as _system's)
         return layout.assemble([A, scale * fixed, scale * fixed]), scale
 
     def _solve_patterned(self, A: FloatArray, b: FloatArray, g: FloatArray) -> FloatArray:
@@ -1064,11 +1065,3 @@ class EFGSolver(Solver):
             f"iterations (last update {change:.3e}, tolerance {tol:g}); reduce dt or raise max_iterations"
         )
 
-
-def _multiplier_scale(data: FloatArray) -> float:
-    """The saddle point's scale of its multipliers' rows: the largest ``|A_ij|`` of the weights ``data`` (without
-    a copy of them), or 1 where there is none or all are zero (a valid problem's operator always has some, since
-    conductivity and capacity are positive; on an empty one ``max |A_ij|`` raised, and a zero scale would drop the
-    constraints)."""
-    scale = float(max(data.max(), -data.min())) if data.size else 0.0
-    return scale if scale > 0.0 else 1.0

@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 
+from ..linalg import largest_modulus
+
 try:  # compiled where numba is importable (cached on disk); the same functions in Python otherwise
     import numba
 
@@ -37,10 +39,9 @@ START_POWER, START_LEVELS = 4, 64
 
 
 def largest_weight(A) -> float:  # type: ignore[no-untyped-def]
-    """The largest stored weight of the sparse ``A`` in modulus, the ``s`` of the start's levels (above) and the
-    scale of the Lanczos steps' ``h``, without a copy of the weights (``abs(A.data)`` was 1 GiB of a 3D set-up's
-    peak at 10^6 particles)."""
-    return float(max(A.data.max(), -A.data.min())) if A.nnz else 0.0
+    """The largest stored weight of the sparse ``A`` in modulus (:func:`methods.linalg.largest_modulus`: no copy of
+    the weights), the ``s`` of the start's levels (above) and the scale of the Lanczos steps' ``h``."""
+    return largest_modulus(A.data)
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
 BISECTIONS = 64
