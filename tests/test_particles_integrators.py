@@ -226,8 +226,10 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
     for kernel in layouts:
         steps = KernelLanczos(kernel, h, symmetric_part=not symmetric)
         got = [steps.step() for _ in range(8)]
-        # the same recurrence in another order of sums: round-off, grown over 8 steps to ~1e-12
-        assert np.allclose([g[:2] for g in got], [r[:2] for r in reference], rtol=1e-9, atol=1e-12)
+        # the same recurrence in another order of sums: round-off, grown over 8 steps to ~1e-12; a symmetric
+        # part laid out in row segments has float32 weights, h H's rounded by 2^-24 of its row sums (6e-8)
+        rtol, atol = (1e-7, 1e-7) if not symmetric and kernel.format != "csr" else (1e-9, 1e-12)
+        assert np.allclose([g[:2] for g in got], [r[:2] for r in reference], rtol=rtol, atol=atol)
         assert abs(got[1][2]) <= 1e-12 * (abs(got[0][0]) + got[0][1])  # a symmetric M: v_0 . g = 0
     if not symmetric:  # on L itself the second step sees the asymmetry (the symmetry test)
         for kernel in layouts:
@@ -287,7 +289,7 @@ SYMMETRIC_PART_CASES = {
 def test_the_symmetric_part_layout_applies_the_symmetric_part(case: str) -> None:
     """``CompiledEuler.symmetric_part`` (shared rows' patterns symmetrised where every neighbour has the
     pattern, the other rows their own weights) multiplies as ``(L + L^T)/2`` does, on row segments with and
-    without shared rows; and on a lattice most rows stay shared."""
+    without shared rows, in float64 and in its default float32; and on a lattice most rows stay shared."""
     pytest.importorskip("numba")
     from methods.particles.kernels_numba import CompiledEuler
 
@@ -295,42 +297,44 @@ def test_the_symmetric_part_layout_applies_the_symmetric_part(case: str) -> None
     n = L.shape[0]
     v = np.random.default_rng(5).standard_normal(n)
     want = 0.5 * (L @ v + L.T @ v)
-    layouts = [CompiledEuler(L, dia_fill=100.0), CompiledEuler(L, stencil=False, dia_fill=100.0),
-               CompiledEuler(L, dia_fill=0.0)]
-    assert {k.format for k in layouts} >= {"dia", "csr"}
+    row_sums = 0.5 * (abs(L) @ np.abs(v) + abs(L).T @ np.abs(v))  # each row's sum of |H_ij v_j| bounds it
+    layouts = [CompiledEuler(L, dia_fill=100.0), CompiledEuler(L, stencil=False, dia_fill=100.0)]
+    assert {k.format for k in layouts} <= {"dia", "stencil"}
     for kernel in layouts:
-        H = kernel.symmetric_part()
-        assert H.format == kernel.format
-        got = H.run(v, np.zeros(n), 1.0, 1) - v  # one Euler step of size 1 from v, less v: H v
-        # each row summed in another order: round-off of the largest products
-        assert np.abs(got - want).max() <= 1e-13 * np.abs(L).max() * np.abs(v).max() * 10
-        if H.format == "csr":  # rows sorted, as the kernels and the merge assume
-            assert all(np.all(np.diff(H.indices[a:b].astype(np.int64)) > 0) for a, b in zip(H.indptr[:-1], H.indptr[1:]))
-        else:
+        for dtype, rtol in ((np.float64, 1e-14), (np.float32, 2.0**-24 * 1.01)):
+            H = kernel.symmetric_part(dtype=dtype)
+            assert H.format == kernel.format and H.coef.dtype == dtype
+            got = H.run(v, np.zeros(n), 1.0, 1) - v  # one Euler step of size 1 from v, less v: H v
+            # float64: each row summed in another order, round-off of the largest products (a few ulps of
+            # |v|); float32: each weight rounded to 24 bits, at most 2^-24 of its row's sum of |H_ij v_j|
+            assert np.all(np.abs(got - want) <= rtol * row_sums + 1e-14 * np.abs(v).max() * np.abs(L).max() * 10)
             assert H.groups[-1] == H.seg.shape[0] and np.all(np.diff(H.seg[:, 0]) > 0)  # rows in order, every one
             assert H.seg[:, 1].sum() == n
     if case == "fo-ssph-plate-41":  # the lattice's interior: its pattern symmetrised, shared
         assert layouts[0].format == "stencil" and layouts[0].symmetric_part().shared_rows >= 0.25 * n
 
 
-def test_the_symmetric_part_layout_is_not_built_beyond_its_memory_limit() -> None:
-    """Past ``max_bytes`` no layout is built: CSR's Lanczos steps then scatter ``L^T p`` (the same
-    recurrence), row segments refuse (the estimate then takes scipy's products)."""
+def test_the_symmetric_part_is_laid_out_on_row_segments_within_its_memory_limit_and_scattered_in_csr() -> None:
+    """Past ``max_bytes`` row segments lay out no symmetric part and their Lanczos steps refuse (the
+    estimate then takes scipy's products); a CSR layout lays out none at all: its steps scatter ``L^T p``,
+    two products a step, and give the rows of the row segments' steps on ``(L + L^T)/2``."""
     pytest.importorskip("numba")
     from methods.particles.kernels_numba import CompiledEuler, KernelLanczos
 
     L = _particle_operator("msph", "plate", 25, distribution="irregular", gamma=0.25)
     h = 1.0 / abs(L).max()
-    reference = KernelLanczos(CompiledEuler(L, stencil=False, dia_fill=100.0), h, symmetric_part=True).run(8)
-    for kernel in (CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)):
-        assert kernel.symmetric_part(max_bytes=1000) is None  # its weights: n x offsets x 8 bytes, far more
-        if kernel.format == "csr":  # then CSR's products scatter L^T p: the same recurrence
-            steps = KernelLanczos(kernel, h, symmetric_part=True, max_bytes=1000)
-            assert steps.products_per_step == 2
-            assert np.allclose(steps.run(8)[:, :2], reference[:, :2], rtol=1e-9, atol=1e-12)  # sums in another order
-        else:
-            with pytest.raises(ValueError, match="too large"):
-                KernelLanczos(kernel, h, symmetric_part=True, max_bytes=1000)
+    segments, csr = CompiledEuler(L, stencil=False, dia_fill=100.0), CompiledEuler(L, dia_fill=0.0)
+    assert (segments.format, csr.format) == ("dia", "csr")
+    reference = KernelLanczos(segments, h, symmetric_part=True).run(8)
+    assert segments.symmetric_part(max_bytes=1000) is None  # its weights: n x offsets x 4 bytes, far more
+    with pytest.raises(ValueError, match="too large"):
+        KernelLanczos(segments, h, symmetric_part=True, max_bytes=1000)
+    with pytest.raises(ValueError, match="scatter"):
+        csr.symmetric_part()
+    steps = KernelLanczos(csr, h, symmetric_part=True)
+    assert steps.products_per_step == 2
+    # the reference's weights rounded to float32 (2^-24 of each), I + h H of norm about 1: its rows within 1e-6
+    assert np.allclose(steps.run(8)[:, :2], reference[:, :2], rtol=1e-6, atol=1e-9)
 
 
 def test_the_start_vector_is_the_same_compiled_or_not(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -361,8 +361,9 @@ LANCZOS_CHUNK = 2048
 #: the Lanczos passes may also reassociate sums: their dot products are then vectorised, not a
 #: chain of dependent adds (a pass over 25 000 rows: 38 -> 8 us), and their values, the
 #: estimate's, are those of one fixed order on the machine (still not of the thread count); not the CSR
-#: product (:func:`csr_lanczos`), whose row sums it vectorises by gathers, slower than the scalar loop (the
-#: fallback :func:`csr_lanczos_symmetric_part`, which also scatters ``L^T p``, keeps it: not measured apart)
+#: product (:func:`csr_lanczos`), whose row sums it vectorises by gathers, slower than the scalar loop
+#: (:func:`csr_lanczos_symmetric_part`, which also scatters ``L^T p``, keeps it: the same rows and time
+#: without it, 1.15-1.19 Euler steps a step on msph's jittered sets, 161 to 641 a side)
 _LANCZOS_FLAGS = {"contract", "reassoc"}
 
 
@@ -863,7 +864,8 @@ def _add_diagonal(seg, starts, table, coef, n, u, x, m, t, out, scale):  # pragm
 def _symmetric_rows(seg, offs, coef, n, U, rows, at, out):  # pragma: no cover - compiled
     """The weights ``(L[i, i+o] + L[i+o, i]) / 2`` of the stretches of rows ``rows[p] = (first, count)``
     over the offsets ``U`` (sorted, closed under negation: ``U[-1 - u] = -U[u]``), written as blocked
-    diagonals from ``out[at[p]]``."""
+    diagonals from ``out[at[p]]``: each diagonal summed in float64 and rounded once to ``out``'s type, so
+    that ``H[i, i+o]`` and ``H[i+o, i]`` (the same two terms, added in either order) are equal."""
     starts = np.ascontiguousarray(seg[:, 0])
     table = _offset_table(seg, offs, U)
     nu = U.size
@@ -871,12 +873,14 @@ def _symmetric_rows(seg, offs, coef, n, U, rows, at, out):  # pragma: no cover -
         a, m = rows[p, 0], rows[p, 1]
         here = _last_at_most(starts, 0, starts.size, a)  # the segment of row a
         there = _last_at_most(starts, 0, starts.size, max(a + U[0], 0))  # of the first row reaching it
+        acc = np.zeros(m)  # (at most ``block`` rows: in L2)
         for u in range(nu):
+            _add_diagonal(seg, starts, table, coef, n, u, a, m, here, acc, 0.5)  # L's own row
+            there = _add_diagonal(seg, starts, table, coef, n, nu - 1 - u, a + U[u], m, there, acc, 0.5)  # L^T's
             dst = out[at[p] + u * m:at[p] + (u + 1) * m]
             for r in range(m):
-                dst[r] = 0.0
-            _add_diagonal(seg, starts, table, coef, n, u, a, m, here, dst, 0.5)  # L's own row
-            there = _add_diagonal(seg, starts, table, coef, n, nu - 1 - u, a + U[u], m, there, dst, 0.5)  # L^T's
+                dst[r] = acc[r]
+                acc[r] = 0.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -937,94 +941,10 @@ def _symmetrised_patterns(seg, offs, coef, reps, U, k_base, c_base, o_out, w_out
 
 
 @numba.njit(cache=True, nogil=True)
-def _csr_transpose(indptr, indices, data):  # pragma: no cover - compiled
-    """``L^T`` of a CSR operator in CSR by a counting sort of the columns (its rows come out sorted):
-    ``(indptr, indices, data)``."""
-    n = indptr.size - 1
-    nnz = indptr[n]
-    tp = np.zeros(n + 1, dtype=indptr.dtype)
-    for k in range(nnz):
-        tp[indices[k] + 1] += 1
-    for i in range(n):
-        tp[i + 1] += tp[i]
-    ti = np.empty(nnz, dtype=indices.dtype)
-    td = np.empty(nnz)
-    fill = tp[:n].copy()
-    for i in range(n):
-        for k in range(indptr[i], indptr[i + 1]):
-            j = indices[k]
-            ti[fill[j]] = i
-            td[fill[j]] = data[k]
-            fill[j] += 1
-    return tp, ti, td
-
-
-@numba.njit(cache=True, nogil=True)
-def _csr_mirror_mean(indptr, indices, data):  # pragma: no cover - compiled
-    """``(L + L^T)/2``'s weights on ``L``'s own pattern where that pattern is symmetric (a particle operator's:
-    its pairs are), else ``ok`` False: the counting sort of :func:`_csr_transpose` with ``L``'s row pointers as
-    the fill pointers (the columns' counts are then the rows'), each entry's slot checked to be its mirror
-    ``(j, i)``; no count pass and no column indices written. Returns ``(weights, ok)``."""
-    n = indptr.size - 1
-    td = np.empty(data.size)
-    fill = indptr[:n].copy()
-    for i in range(n):
-        for k in range(indptr[i], indptr[i + 1]):
-            j = indices[k]
-            slot = fill[j]
-            if slot >= indptr[j + 1] or indices[slot] != i:
-                return td, False
-            td[slot] = data[k]
-            fill[j] = slot + 1
-    for k in range(data.size):
-        td[k] = 0.5 * (td[k] + data[k])
-    return td, True
-
-
-@numba.njit(parallel=True, cache=True, nogil=True)
-def _csr_merge(indptr, indices, data, tp, ti, td):  # pragma: no cover - compiled
-    """``(L + L^T)/2`` in CSR from the sorted rows of ``L`` and of ``L^T`` (:func:`_csr_transpose`), each row
-    merged, counted and written on all cores: ``(indptr, indices, data)``."""
-    n = indptr.size - 1
-    count = np.zeros(n + 1, dtype=indptr.dtype)
-    for i in prange(n):
-        a, a1, b, b1, c = indptr[i], indptr[i + 1], tp[i], tp[i + 1], 0
-        while a < a1 or b < b1:
-            if b == b1 or (a < a1 and indices[a] < ti[b]):
-                a += 1
-            elif a == a1 or ti[b] < indices[a]:
-                b += 1
-            else:
-                a += 1
-                b += 1
-            c += 1
-        count[i + 1] = c
-    for i in range(n):
-        count[i + 1] += count[i]
-    hi = np.empty(count[n], dtype=indices.dtype)
-    hd = np.empty(count[n])
-    for i in prange(n):
-        a, a1, b, b1, c = indptr[i], indptr[i + 1], tp[i], tp[i + 1], count[i]
-        while a < a1 or b < b1:
-            if b == b1 or (a < a1 and indices[a] < ti[b]):
-                hi[c], hd[c] = indices[a], 0.5 * data[a]
-                a += 1
-            elif a == a1 or ti[b] < indices[a]:
-                hi[c], hd[c] = ti[b], 0.5 * td[b]
-                b += 1
-            else:
-                hi[c], hd[c] = indices[a], 0.5 * (data[a] + td[b])
-                a += 1
-                b += 1
-            c += 1
-    return count, hi, hd
-
-
-@numba.njit(cache=True, nogil=True)
-def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit):  # pragma: no cover - compiled
+def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit, proto):  # pragma: no cover - compiled
     """:meth:`CompiledEuler.symmetric_part` of a layout in row segments in one compiled call: the symmetric
-    part's ``(seg, groups, offsets, weights, rows of their own, longest own segment)``, or empty arrays and
-    ``-1`` rows where its weights would take more than ``limit`` bytes."""
+    part's ``(seg, groups, offsets, weights, rows of their own, longest own segment)``, the weights of
+    ``proto``'s type, or empty arrays and ``-1`` rows where they would take more than ``limit`` bytes."""
     nu = U.size
     cls, reps = _pattern_classes(seg, offs, coef, rtol)
     plan = _symmetric_plan(seg, groups, cls, _clean_rows(seg, cls, U), block)
@@ -1035,9 +955,9 @@ def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit):  # pra
             n_own += 1
             own_rows += plan[s, 1]
             longest = max(longest, plan[s, 1])
-    if 8 * nu * own_rows > limit:
+    if proto.itemsize * nu * own_rows > limit:
         return (np.empty((0, 6), dtype=np.int64), np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64),
-                np.empty(0), -1, 0)
+                np.empty(0, dtype=proto.dtype), -1, 0)
     rows = np.empty((n_own, 2), dtype=np.int64)
     at = np.empty(n_own, dtype=np.int64)
     j, c = 0, 0
@@ -1046,7 +966,7 @@ def _symmetric_layout(seg, groups, offs, coef, n, rtol, U, block, limit):  # pra
             rows[j, 0], rows[j, 1], at[j] = plan[s, 0], plan[s, 1], c
             c += nu * plan[s, 1]
             j += 1
-    weights = np.empty(c + nu * reps.size)  # the own rows', then the patterns' (no copy to join them)
+    weights = np.empty(c + nu * reps.size, dtype=proto.dtype)  # the own rows', then the patterns' (no copy)
     offsets = np.empty(nu * (1 + reps.size), dtype=np.int64)
     offsets[:nu] = U
     _symmetric_rows(seg, offs, coef, n, U, rows, at, weights)
@@ -1075,19 +995,22 @@ class KernelLanczos:
     Each step is the product pass and one orthogonalisation pass, with the thread count the
     operator's steps run with; the two vectors live in ``work`` (flat, at least twice the padded
     length; another instance's ``work``: memory already mapped) or a new array, kept as ``work``.
-    The symmetric part is a layout of its own (:meth:`CompiledEuler.symmetric_part`, built here);
-    where it is too large to build, a product of CSR adds ``L^T p``, scattered by each share of rows
-    into a vector of its own, and one pass that adds them (row segments: ``ValueError``).
+    On row segments the symmetric part is a layout of its own (:meth:`CompiledEuler.symmetric_part`,
+    built here; ``ValueError`` where it would take more than ``max_bytes``). A CSR product adds
+    ``L^T p`` instead, scattered by each of two shares of rows into a vector of its own, and one pass
+    that adds them (:func:`csr_lanczos_symmetric_part`; two shares at any thread count, so that the
+    sums do not depend on it): on msph's jittered sets a step costs 1.17-1.27 Euler steps, where
+    building ``(L + L^T)/2`` by a counting sort cost 4.3-8.6 steps (161 to 641 a side) and its steps
+    1.05-1.29.
     """
 
     def __init__(self, op: CompiledEuler, h: float, symmetric_part: bool = False, seed: int = 0,
                  work: FloatArray | None = None, max_bytes: int | None = None) -> None:
-        if symmetric_part:
+        if symmetric_part and op.format != "csr":  # (CSR: no build, its product scatters L^T p)
             H = op.symmetric_part(max_bytes=max_bytes)
-            if H is not None:
-                op, symmetric_part = H, False
-            elif op.format != "csr":
+            if H is None:
                 raise ValueError("the symmetric part of this layout is too large to build")
+            op, symmetric_part = H, False
         self.op, self.h, self.symmetric_part = op, float(h), bool(symmetric_part)
         self.products_per_step = 2 if self.symmetric_part else 1  # by L, or by L and L^T (CSR's symmetric part)
         size = op.n if op.format == "csr" else op.size
@@ -1147,20 +1070,19 @@ class KernelLanczos:
 @functools.cache
 def warm_lanczos(layouts: tuple[str, ...] = ("segments", "csr")) -> None:
     """Compile (or load from the cache), once a process, the Lanczos kernels of the ``layouts`` (row ``"segments"``,
-    ``"csr"``) and the builds of their symmetric parts, by steps of each kind on tiny operators of the same argument
-    types (a 1D Laplacian as row segments and as CSR, and one with an entry off its mirror in CSR)."""
+    ``"csr"``), on the operator and on its symmetric part (row segments: its build too), by steps of each kind
+    on tiny operators of the same argument types (a 1D Laplacian as row segments and as CSR)."""
     unknown = set(layouts) - {"segments", "csr"}
     if unknown:
         raise ValueError(f"warm_lanczos: unknown layouts {sorted(unknown)!r} (row 'segments', 'csr')")
     n = 40
     L = sparse.diags([np.ones(n - 1), -2.0 * np.ones(n), np.ones(n - 1)], [-1, 0, 1], format="csr")
-    skew = (L + sparse.csr_matrix(([0.5], ([0], [3])), shape=(n, n))).tocsr()  # a pattern not symmetric: CSR rows merged
     ops = ([CompiledEuler(L)] if "segments" in layouts else []) + (
-        [CompiledEuler(L, dia_fill=0.0), CompiledEuler(skew, dia_fill=0.0)] if "csr" in layouts else [])
+        [CompiledEuler(L, dia_fill=0.0)] if "csr" in layouts else [])
     for op in ops:
         op.asymmetric()
         for symmetric_part in (False, True):
-            KernelLanczos(op, 0.25, symmetric_part).run(2)  # (a symmetric part: its build too)
+            KernelLanczos(op, 0.25, symmetric_part).run(2)  # (a symmetric part in row segments: its build too)
 
 
 class CompiledEuler:
@@ -1241,10 +1163,11 @@ class CompiledEuler:
         self.size = n + int(max(offsets.max(), 0)) + 2 * self.pad
         self._bytes = self.seg.nbytes + self.offsets.nbytes + self.coef.nbytes
 
-    def symmetric_part(self, block: int = 16384, max_bytes: int | None = None) -> CompiledEuler | None:
-        """The symmetric part ``H = (L + L^T)/2`` of this layout as a layout of its own, built from this
-        one (not kept), or None where ``H``'s weights would take more than ``max_bytes`` (default:
-        twice this layout's and 16 doubles a row; CSR: once, :meth:`_csr_symmetric_part`).
+    def symmetric_part(self, block: int = 16384, max_bytes: int | None = None,
+                       dtype: npt.DTypeLike = np.float32) -> CompiledEuler | None:
+        """The symmetric part ``H = (L + L^T)/2`` of this layout in row segments as a layout of its own,
+        built from this one (not kept), its weights of ``dtype``; None where they would take more than
+        ``max_bytes`` (default: twice this layout's and 16 doubles a row).
 
         A shared segment's rows every neighbour of which (the offsets of ``L`` and their negatives) is
         outside the operator or in a segment of the same pattern (:func:`_clean_rows`) share the
@@ -1253,13 +1176,22 @@ class CompiledEuler:
         such rows of one thread group merged into runs of at most ``block``. On the plate's
         lattice only rows near the boundary have their own, so a product by ``H`` costs what a step
         by ``L`` does and building it a few steps; on a layout without shared rows it is a pass
-        over ``L``'s weights. The segments stay inside the thread groups of ``L``."""
+        over ``L``'s weights. The segments stay inside the thread groups of ``L``.
+
+        The weights default to float32: rounding them moves ``H``'s eigenvalues by at most
+        ``2^-24`` times its largest row sum of ``|H_ij|``, far inside the estimate's 3 % margin, and it
+        halves the build's writes and the Lanczos steps' reads (msph's jittered 321 x 321 set: build
+        5.5 -> 3.9 Euler steps, a Lanczos step 1.09 -> 0.98; at 641 x 641 10.0 -> 6.1 and 1.02 -> 0.55).
+        A CSR layout has none (``ValueError``): its Lanczos steps scatter ``L^T p`` instead
+        (:func:`csr_lanczos_symmetric_part`), cheaper at every size than building it."""
         if self.format == "csr":
-            return self._csr_symmetric_part(max_bytes)
+            raise ValueError("symmetric_part: a CSR layout's Lanczos steps scatter L^T p; only row segments "
+                             "lay the symmetric part out")
         U = self.mirrored_offsets
         limit = 2 * self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
         seg, groups, offsets, weights, own_rows, longest = _symmetric_layout(
-            self.seg, self.groups, self.offsets, self.coef, self.n, self.rtol, U, int(block), limit)
+            self.seg, self.groups, self.offsets, self.coef, self.n, self.rtol, U, int(block), limit,
+            np.empty(0, dtype=dtype))
         if own_rows < 0:
             return None
         H = CompiledEuler.__new__(CompiledEuler)
@@ -1273,28 +1205,6 @@ class CompiledEuler:
         H.size = self.n + int(max(U[-1], 0)) + 2 * H.pad
         H._bytes = H.seg.nbytes + H.offsets.nbytes + H.coef.nbytes
         return H
-
-    def _csr_symmetric_part(self, max_bytes: int | None) -> CompiledEuler | None:
-        """:meth:`symmetric_part` of a CSR layout, in CSR: where ``L``'s pattern is symmetric (a particle
-        operator's: its pairs are) ``H`` keeps ``L``'s pattern arrays and only its weights are new
-        (:func:`_csr_mirror_mean`, one counting-sort pass), else ``L^T`` by a counting sort
-        (:func:`_csr_transpose`) and the rows merged (:func:`_csr_merge`). None where the transpose and
-        ``H`` would take more than ``max_bytes`` (default: this layout's and 16 doubles a row)."""
-        limit = self._bytes + 16 * 8 * self.n if max_bytes is None else int(max_bytes)
-        if self._bytes > limit:  # the transpose alone: L's size
-            return None
-        H = CompiledEuler.__new__(CompiledEuler)
-        weights, symmetric_pattern = _csr_mirror_mean(self.indptr, self.indices, self.data)
-        if symmetric_pattern:
-            H.indptr, H.indices, H.data = self.indptr, self.indices, weights
-        else:
-            del weights
-            tp, ti, td = _csr_transpose(self.indptr, self.indices, self.data)
-            H.indptr, H.indices, H.data = _csr_merge(self.indptr, self.indices, self.data, tp, ti, td)
-        H.n, H.nnz, H.threads, H.format, H.rtol = self.n, int(H.data.size), self.threads, "csr", self.rtol
-        H.scale = self.scale
-        H._bytes = H.data.nbytes + H.indices.nbytes + H.indptr.nbytes
-        return H if H.data.nbytes <= limit else None
 
     @property
     def bytes_moved(self) -> int:
