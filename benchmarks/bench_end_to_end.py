@@ -6,14 +6,15 @@ in ``benchmarks/results/`` and prints them against the last saved run).
    Lanczos only where it does not suffice) and with the step unset (a few Lanczos steps, products
    by the run's compiled kernel) on the plate's ``sph-brookshaw``
    and ``fo-ssph`` operators (lattice, h = 1.1 dx; 81 x 81 to 321 x 321), and ``sph-brookshaw``
-   and ``msph`` on the set jittered by 0.25 at 161 x 161 (fo-ssph and cspm refuse such sets:
-   their operators have eigenvalues of positive real part there), msph's also in CSR (as the kernel
+   and ``msph`` on the set jittered by 0.25 at 161 x 161 and 321 x 321 (fo-ssph and cspm refuse such
+   sets: their operators have eigenvalues of positive real part there), msph's also in CSR (as the kernel
    stores a set whose order leaves too many offsets), alternately with 20 steps of the numba kernel,
    each the best of as many rounds as fit about 0.4 s (5 to 60: on the small sets a round takes a
    millisecond, and the best of 5 there varied by 20-40 % between runs).
    Target: check / 20 steps <= 1 at every size, for a given dt and for dt unset (the estimate: one
    compiled call; a non-symmetric operator told apart by a sample of mirror weights, its symmetric
-   part laid out once, then Lanczos steps that cost about what Euler steps do). Its growth against
+   part laid out once in float32 on row segments, scattered in CSR, then Lanczos steps that cost about
+   what Euler steps do). Its growth against
    the unknowns (at most linear). How safe the estimate is: ``survey_stability_estimate.py``.
 2. **Time-dependent data** against constant data, 81 x 81, 10^4 steps of ``fo-ssph``'s plate
    operator: the same affine part, once constant, once as a function of ``t`` given at many
@@ -85,8 +86,9 @@ def stability() -> None:
     print("\n1. stability check against 20 explicit steps, plate: a given dt (Gershgorin bound first) and dt unset "
           "(the Lanczos estimate of the dominant eigenvalue, one compiled call)")
     cases = [(name, N, {}) for name in ("sph-brookshaw", "fo-ssph") for N in (81, 161, 321, 641, 1001)]
-    cases += [(name, 161, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
-    cases += [("msph", 161, {"distribution": "irregular", "gamma": 0.25, "csr": True})]  # as an unordered set's
+    for N in (161, 321):  # jittered sets: no shared rows (msph's symmetric part a layout of its own), and in CSR
+        cases += [(name, N, {"distribution": "irregular", "gamma": 0.25}) for name in ("sph-brookshaw", "msph")]
+        cases += [("msph", N, {"distribution": "irregular", "gamma": 0.25, "csr": True})]  # as an unordered set's
     grow: dict[str, tuple[list[int], list[float]]] = {}
     for name, N, params in cases:
         csr = params.pop("csr", False) if params else False

@@ -505,8 +505,16 @@ def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
     return _ordered_sum(part)
 
 
-#: the start vector's generator (splitmix64, Steele, Lea & Flood 2014): a hash of the index and seed
+#: the start vector's generator (splitmix64, Steele, Lea & Flood 2014): a hash of the index and seed (a 32-bit
+#: hash, vectorised, would take 0.6 of its time, but MurmurHash3's finaliser of ``i XOR key`` needed a margin of
+#: 2.91 % and of a Weyl sequence 3.97 % in the survey, 48 seeds, where this one needs 1.37 %)
 _GOLDEN, _MIX1, _MIX2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+
+
+@numba.njit(inline="always")
+def _start_key(seed):  # pragma: no cover - compiled
+    """The seed's offset ``s0`` of :func:`_start_entry`."""
+    return np.uint64(seed) * _MIX2
 
 
 @numba.njit(inline="always")
@@ -521,6 +529,16 @@ def _start_entry(s0, i):  # pragma: no cover - compiled
     return u - 1.0 if u < 0.5 else u
 
 
+@numba.njit(fastmath=_LANCZOS_FLAGS)
+def _sum_of_squares(a, lo, hi):  # pragma: no cover - compiled
+    """``sum(a[lo:hi]^2)``, reassociated: vectorised, where a chain of dependent adds inside the weighted start's
+    loop kept it from vectorising (:func:`segment_start` at 161 x 161 jittered: 65 -> 53 us with the power unrolled)."""
+    ss = 0.0
+    for i in range(lo, hi):
+        ss += a[i] * a[i]
+    return ss
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
 def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
     """``out[lo + i]`` for ``i < n``: a random sign times a magnitude uniform in ``[1/2, 1]``, from splitmix64 of
@@ -528,11 +546,11 @@ def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
     squares."""
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros(nch)
-    s0 = np.uint64(seed) * _MIX2
+    key = _start_key(seed)
     for ch in prange(nch):
         ss = 0.0
         for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
-            x = _start_entry(s0, i)
+            x = _start_entry(key, i)
             out[lo + i] = x
             ss += x * x
         part[ch] = ss
@@ -542,8 +560,11 @@ def start_vector(out, lo, n, seed):  # pragma: no cover - compiled
 @numba.njit(inline="always")
 def _start_weight(d, inv_scale, levels, power):  # pragma: no cover - compiled
     """The start's weight of a row of diagonal ``d``: ``(max(round(levels |d| / scale), 1) / levels) ** power``
-    (:func:`~.integrators.start_weights`, the same operations)."""
-    q = max(float(int(levels * (abs(d) * inv_scale) + 0.5)), 1.0) * (1.0 / levels)  # (truncation: a positive's floor)
+    (:func:`~.integrators.start_weights`, the same operations). The default power 4 is written out, so that the
+    start pass vectorises (a loop of a trip count known only at run time kept it scalar: 2.3 times slower)."""
+    q = max(math.floor(levels * (abs(d) * inv_scale) + 0.5), 1.0) * (1.0 / levels)
+    if power == 4:
+        return ((q * q) * q) * q  # (the loop's products in its order: 1 q, then q q, ...)
     w = 1.0
     for _ in range(power):  # (an integer power: products, not pow)
         w *= q
@@ -556,24 +577,20 @@ def segment_start(seg, offs, coef, out, pad, seed, inv_scale, levels, power):  #
     diagonal (:func:`_start_weight`), a segment at a time; returns the sum of squares (the segments' in order)."""
     ns = seg.shape[0]
     part = np.zeros(ns)
-    s0 = np.uint64(seed) * _MIX2
+    key = _start_key(seed)
     for s in prange(ns):
         r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
         k = _last_at_most(offs, k0, k1, 0)
-        ss = 0.0
+        os = out[pad + r0:pad + r0 + m]  # (views: no index wraparound tests, vectorised)
         if k >= k0 and offs[k] == 0 and rs != 0:  # rows of their own: a weight a row
-            ds = coef[c0 + (k - k0) * rs:]
+            ds = coef[c0 + (k - k0) * rs:c0 + (k - k0) * rs + m]
             for r in range(m):
-                x = _start_entry(s0, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
-                out[pad + r0 + r] = x
-                ss += x * x
+                os[r] = _start_entry(key, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
         else:  # a shared pattern's diagonal, or none
             w = _start_weight(coef[c0 + k - k0] if k >= k0 and offs[k] == 0 else 0.0, inv_scale, levels, power)
             for r in range(m):
-                x = _start_entry(s0, r0 + r) * w
-                out[pad + r0 + r] = x
-                ss += x * x
-        part[s] = ss
+                os[r] = _start_entry(key, r0 + r) * w
+        part[s] = _sum_of_squares(os, 0, m)
     return _ordered_sum(part)
 
 
@@ -583,16 +600,14 @@ def csr_start(indptr, indices, data, out, seed, inv_scale, levels, power):  # pr
     n = indptr.size - 1
     nch = (n + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
     part = np.zeros(nch)
-    s0 = np.uint64(seed) * _MIX2
+    key = _start_key(seed)
     for ch in prange(nch):
-        ss = 0.0
-        for i in range(ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)):
+        i0, i1 = ch * LANCZOS_CHUNK, min(n, (ch + 1) * LANCZOS_CHUNK)
+        for i in range(i0, i1):
             k = _last_at_most(indices, indptr[i], indptr[i + 1], i)
             d = data[k] if k >= indptr[i] and indices[k] == i else 0.0
-            x = _start_entry(s0, i) * _start_weight(d, inv_scale, levels, power)
-            out[i] = x
-            ss += x * x
-        part[ch] = ss
+            out[i] = _start_entry(key, i) * _start_weight(d, inv_scale, levels, power)
+        part[ch] = _sum_of_squares(out, i0, i1)
     return _ordered_sum(part)
 
 
