@@ -120,7 +120,7 @@ class _Worker:
         self.conn = parent
         self.process = ctx.Process(target=worker_main, args=(child, os.getpid()), daemon=True,
                                    name="heatbench-worker")
-        with _sigint_ignored():  # inherited through exec: Ctrl-C reaches the parent only
+        with _sigint_blocked():  # inherited through exec: Ctrl-C reaches the parent only
             self.process.start()
         child.close()
         self.job: tuple[int, Job] | None = None
@@ -142,15 +142,45 @@ class _Worker:
 
 
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked while a worker starts: the worker inherits the mask through exec and ignores SIGINT
+    before it unblocks it (:func:`worker_main`), so Ctrl-C reaches the parent only; a Ctrl-C meanwhile stays
+    pending in the parent and is raised there once it is unblocked (ignoring it instead lost it)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def _signal_wakeup() -> Iterator[Any]:
+    """A socket that a signal makes readable, whichever thread the kernel gives it to (``signal.set_wakeup_fd``):
+    the pool waits on it beside its workers, so that a Ctrl-C taken by another thread of the parent (numpy's
+    BLAS starts one) still wakes the main thread, which then raises ``KeyboardInterrupt``. None off the main
+    thread (only the main thread runs Python's signal handlers)."""
+    import socket
+
+    if threading.current_thread() is not threading.main_thread():
+        yield None
+        return
+    read, write = socket.socketpair()
+    read.setblocking(False)
+    write.setblocking(False)
+    old = signal.set_wakeup_fd(write.fileno(), warn_on_full_buffer=False)
+    try:
+        yield read
+    finally:
+        signal.set_wakeup_fd(old)
+        read.close()
+        write.close()
+
+
+def _drain(sock: Any) -> None:
+    """Read what the signals wrote (one byte each)."""
+    with contextlib.suppress(BlockingIOError, InterruptedError):
+        while sock.recv(4096):
+            pass
 
 
 def _dispatch(ctx: Any, workers: list[_Worker], pending: deque, run: Run, n: int) -> None:
@@ -178,35 +208,39 @@ def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: F
     pending = deque(zip(index, jobs))
     workers: list[_Worker] = []
     clean = False
-    try:
-        while pending or any(w.job is not None for w in workers):
-            _dispatch(ctx, workers, pending, run, n)
-            busy = [w for w in workers if w.job is not None]
-            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
-            done: list[tuple[int, RunResult]] = []
-            for w in busy:
-                if w.conn not in ready and w.process.sentinel not in ready:
-                    continue
-                assert w.job is not None
-                i, job = w.job
-                result = _receive(w)
-                if result is None:  # the worker died: its own run is marked, a new worker takes over
-                    w.process.join(5.0)
-                    workers.remove(w)
-                    w.stop(0.0)
-                    result = crashed_result(job, death_message(w.process.exitcode))
-                elif not w.process.is_alive():  # it answered, then died: not given another job
-                    workers.remove(w)
-                    w.stop(0.0)
-                w.job = None
-                done.append((i, result))
-            _dispatch(ctx, workers, pending, run, n)  # the idle workers' next runs first: finish() writes the store
-            for i, result in done:
-                finish(i, result)
-        clean = True
-    finally:
-        for w in workers:  # at the end: EOF lets each worker return; on Ctrl-C or an error: at once
-            w.stop(5.0 if clean else 0.0)
+    with _signal_wakeup() as wakeup:
+        try:
+            while pending or any(w.job is not None for w in workers):
+                _dispatch(ctx, workers, pending, run, n)
+                busy = [w for w in workers if w.job is not None]
+                ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]
+                                 + ([wakeup] if wakeup is not None else [])))
+                if wakeup in ready:  # a signal: its handler has run (a Ctrl-C is raised above); others: on
+                    _drain(wakeup)
+                done: list[tuple[int, RunResult]] = []
+                for w in busy:
+                    if w.conn not in ready and w.process.sentinel not in ready:
+                        continue
+                    assert w.job is not None
+                    i, job = w.job
+                    result = _receive(w)
+                    if result is None:  # the worker died: its own run is marked, a new worker takes over
+                        w.process.join(5.0)
+                        workers.remove(w)
+                        w.stop(0.0)
+                        result = crashed_result(job, death_message(w.process.exitcode))
+                    elif not w.process.is_alive():  # it answered, then died: not given another job
+                        workers.remove(w)
+                        w.stop(0.0)
+                    w.job = None
+                    done.append((i, result))
+                _dispatch(ctx, workers, pending, run, n)  # the idle workers' next runs first: finish() writes the store
+                for i, result in done:
+                    finish(i, result)
+            clean = True
+        finally:
+            for w in workers:  # at the end: EOF lets each worker return; on Ctrl-C or an error: at once
+                w.stop(5.0 if clean else 0.0)
 
 
 def _receive(w: _Worker) -> RunResult | None:
@@ -235,6 +269,7 @@ def worker_main(conn: Any, parent: int) -> None:
     import cloudpickle
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (blocked while it started: _sigint_blocked)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="heatbench-parent-watch").start()
     while True:
         try:

@@ -124,11 +124,11 @@ def processes_with(marker: str) -> list[int]:
     return found
 
 
-def start_slow_study(tmp: Path, marker: str) -> tuple[subprocess.Popen, Path]:
+def start_slow_study(tmp: Path, marker: str, **extra_env: str) -> tuple[subprocess.Popen, Path]:
     """``heatbench run`` with the process executor on four slow toy runs, in its own session;
     returns once the first run (N = 11: the pool starts the largest runs first) is in the store."""
     key, value = marker.split("=")
-    env = {**os.environ, "PYTHONPATH": str(plugin_site(tmp)), key: value}
+    env = {**os.environ, "PYTHONPATH": str(plugin_site(tmp)), key: value, **extra_env}
     db = tmp / "out" / "results.sqlite"
     proc = subprocess.Popen([sys.executable, "-m", "comparison.cli", "run", "toy-decay", "--solver", "slow-toy",
                              "-n", "5", "7", "9", "11", "--executor", "process", "--workers", "2", "--out",
@@ -149,6 +149,21 @@ def start_slow_study(tmp: Path, marker: str) -> tuple[subprocess.Popen, Path]:
 needs_proc = pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")
 
 
+def signal_state(pid: int) -> str:
+    """What ``/proc`` says of a process that did not stop: its signal masks (SIGINT is bit 2) and where each
+    of its threads waits in the kernel, so that a failure says whether Ctrl-C was ignored, blocked or pending."""
+    lines = []
+    with contextlib.suppress(OSError):
+        status = Path(f"/proc/{pid}/status").read_text().splitlines()
+        lines += [line for line in status if line.startswith(("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt"))]
+    with contextlib.suppress(OSError):
+        for task in sorted(Path(f"/proc/{pid}/task").iterdir()):
+            with contextlib.suppress(OSError):
+                name = (task / "comm").read_text().strip()
+                lines.append(f"thread {task.name} {name}: waits in {(task / 'wchan').read_text().strip() or '-'}")
+    return "; ".join(lines)
+
+
 @needs_proc
 def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_path):
     marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
@@ -156,7 +171,10 @@ def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_pat
     try:
         sent = time.time()
         os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends on Ctrl-C: the whole group
-        stdout, stderr = proc.communicate(timeout=30)
+        try:
+            stdout, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"not stopped 30 s after Ctrl-C: {signal_state(proc.pid)}")
         stopped = time.time() - sent
     finally:
         if proc.poll() is None:
@@ -169,6 +187,76 @@ def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_pat
     with Store(db) as s:
         runs = s.runs()
     assert list(runs["resolution"]) == [11] and list(runs["status"]) == ["ok"]
+    time.sleep(PARENT_POLL_S + 0.5)
+    assert processes_with(marker) == []  # no worker, no resource tracker
+
+
+def test_a_ctrl_c_while_a_worker_starts_is_not_lost():
+    """While a worker starts, SIGINT is blocked in the starting thread, not ignored by the process (the worker
+    inherits the mask and ignores SIGINT before unblocking it): a Ctrl-C in that window still raises in the
+    parent, at once where another thread takes it, else once the worker has started (ignored, it was lost)."""
+    from comparison.executors import _sigint_blocked
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_blocked():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+            time.sleep(0.05)  # (not reached: raised by now)
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _tgkill(pid: int, tid: int, sig: int) -> None:
+    """Send ``sig`` to the thread ``tid`` of process ``pid`` (Linux's tgkill; Python has no call for another
+    process's thread)."""
+    import ctypes
+    import platform
+
+    number = {"x86_64": 234, "aarch64": 131}.get(platform.machine())
+    if number is None:
+        pytest.skip(f"tgkill's number on {platform.machine()} is not known here")
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(number, pid, tid, sig) != 0:
+        raise OSError(ctypes.get_errno(), "tgkill")
+
+
+def _blocks(pid: int, tid: int, sig: int) -> bool:
+    """Whether thread ``tid`` of ``pid`` blocks ``sig`` (its SigBlk mask in /proc)."""
+    for line in Path(f"/proc/{pid}/task/{tid}/status").read_text().splitlines():
+        if line.startswith("SigBlk:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
+
+
+@needs_proc
+def test_ctrl_c_taken_by_another_thread_of_the_parent_still_stops_it_promptly(tmp_path):
+    """The kernel may give a Ctrl-C to any thread of the parent that does not block it (numpy's BLAS starts
+    one); the main thread, waiting on its workers, is then not interrupted by the signal itself, and must wake
+    all the same (``signal.set_wakeup_fd``: the pool waits on that socket too). Without it: a wait until a
+    worker finishes its two-minute run."""
+    marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
+    # numpy's BLAS with a thread of its own in the parent (the tests' process may have set one thread)
+    proc, db = start_slow_study(tmp_path, marker, OPENBLAS_NUM_THREADS="2")
+    try:
+        others = [int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
+                  if int(t.name) != proc.pid and not _blocks(proc.pid, int(t.name), signal.SIGINT)]
+        if not others:
+            pytest.skip("the parent has no other thread that takes SIGINT (one core?)")
+        sent = time.time()
+        _tgkill(proc.pid, others[0], signal.SIGINT)
+        try:
+            _, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"not stopped 30 s after a Ctrl-C to thread {others[0]}: {signal_state(proc.pid)}")
+        stopped = time.time() - sent
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert stopped < 10  # promptly: not after the running runs
     time.sleep(PARENT_POLL_S + 0.5)
     assert processes_with(marker) == []  # no worker, no resource tracker
 
