@@ -8,8 +8,8 @@ diagonal, as the estimate takes it; ``--seeds`` seeds a case), without the margi
 the operator's own eigenvalues (ARPACK). Prints, per case and start, the mean number of steps and the
 largest ratio ``dt_estimate / dt_true`` (above 1: the step limit too long by that much without the
 margin), and at the end, per start, how many estimates were beyond the true limit by more than 0.5,
-1 and 2 %, and the margin the start needs. Not run by ``make bench`` (a minute and a quarter on 2
-cores at 48 seeds, under two minutes at ``--scale 2``): ``python benchmarks/survey_stability_estimate.py
+1 and 2 %, and the margin the start needs. Not run by ``make bench`` (17 s on 2 cores at 48 seeds,
+46 s at ``--scale 2`` and 24 seeds, measured 2026-12-22): ``python benchmarks/survey_stability_estimate.py
 [--k-min K] [--rtol R] [--seeds S] [--first-seed F] [--scale X]``.
 
 Measured 2026-12-22, the weighted start (the estimate's): 1.37 % needed over 5616 estimates (48 seeds),
