@@ -146,6 +146,16 @@ def _sigint_blocked() -> Iterator[None]:
     """SIGINT blocked while a worker starts: the worker inherits the mask through exec and ignores SIGINT
     before it unblocks it (:func:`worker_main`), so Ctrl-C reaches the parent only; a Ctrl-C meanwhile stays
     pending in the parent and is raised there once it is unblocked (ignoring it instead lost it)."""
+    if not hasattr(signal, "pthread_sigmask"):  # (no signal masks, as on Windows: ignored in the main thread)
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, ignored)
+        return
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
@@ -269,7 +279,8 @@ def worker_main(conn: Any, parent: int) -> None:
     import cloudpickle
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (blocked while it started: _sigint_blocked)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # (blocked while it started: _sigint_blocked)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="heatbench-parent-watch").start()
     while True:
         try:

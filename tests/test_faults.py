@@ -208,6 +208,18 @@ def test_a_ctrl_c_while_a_worker_starts_is_not_lost():
         signal.signal(signal.SIGINT, old)
 
 
+def test_without_signal_masks_a_worker_starts_with_sigint_ignored(monkeypatch):
+    """Where Python has no signal masks (Windows), the starting window ignores SIGINT in the main thread
+    instead, and restores the handler after."""
+    from comparison.executors import _sigint_blocked
+
+    monkeypatch.delattr(signal, "pthread_sigmask")
+    before = signal.getsignal(signal.SIGINT)
+    with _sigint_blocked():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def _tgkill(pid: int, tid: int, sig: int) -> None:
     """Send ``sig`` to the thread ``tid`` of process ``pid`` (Linux's tgkill; Python has no call for another
     process's thread)."""
