@@ -143,9 +143,10 @@ class _Worker:
 
 @contextlib.contextmanager
 def _sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked while a worker starts: the worker inherits the mask through exec and ignores SIGINT
-    before it unblocks it (:func:`worker_main`), so Ctrl-C reaches the parent only; a Ctrl-C meanwhile stays
-    pending in the parent and is raised there once it is unblocked (ignoring it instead lost it)."""
+    """SIGINT blocked in the starting thread while a worker starts: the worker inherits the mask through exec
+    and ignores SIGINT before it unblocks it (:func:`worker_main`), so Ctrl-C reaches the parent only. A Ctrl-C
+    meanwhile is not lost, as it was when the window ignored SIGINT: another thread of the parent takes it
+    (the main thread raises at once), or it stays pending and is raised when the window closes."""
     if not hasattr(signal, "pthread_sigmask"):  # (no signal masks, as on Windows: ignored in the main thread)
         if threading.current_thread() is not threading.main_thread():
             yield
@@ -225,7 +226,7 @@ def _process_pool(jobs: Sequence[Job], index: Sequence[int], run: Run, finish: F
                 busy = [w for w in workers if w.job is not None]
                 ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]
                                  + ([wakeup] if wakeup is not None else [])))
-                if wakeup in ready:  # a signal: its handler has run (a Ctrl-C is raised above); others: on
+                if wakeup in ready:  # a signal woke the wait: a Ctrl-C has been raised by now; any other: wait on
                     _drain(wakeup)
                 done: list[tuple[int, RunResult]] = []
                 for w in busy:
