@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -164,22 +165,29 @@ def signal_state(pid: int) -> str:
     return "; ".join(lines)
 
 
-@needs_proc
-def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_path):
-    marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
-    proc, db = start_slow_study(tmp_path, marker)
+def interrupt(proc: subprocess.Popen, send: Callable[[], None], what: str) -> tuple[str, float]:
+    """Ctrl-C as ``send()`` sends it, then the process's stderr and the seconds it took to stop; fails naming
+    ``what`` and the signal state when it has not stopped in 30 s. The process group is killed whatever happens."""
     try:
         sent = time.time()
-        os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends on Ctrl-C: the whole group
+        send()
         try:
-            stdout, stderr = proc.communicate(timeout=30)
+            _, stderr = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
-            pytest.fail(f"not stopped 30 s after Ctrl-C: {signal_state(proc.pid)}")
-        stopped = time.time() - sent
+            pytest.fail(f"not stopped 30 s after {what}: {signal_state(proc.pid)}")
+        return stderr, time.time() - sent
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+@needs_proc
+def test_ctrl_c_stops_promptly_keeps_finished_runs_and_leaves_no_process(tmp_path):
+    marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
+    proc, db = start_slow_study(tmp_path, marker)
+    # what the terminal sends on Ctrl-C: the whole group
+    stderr, stopped = interrupt(proc, lambda: os.killpg(proc.pid, signal.SIGINT), "Ctrl-C")
     assert proc.returncode == 130, stderr
     assert stopped < 10  # promptly: not after the queued runs
     lines = stderr.strip().splitlines()
@@ -251,22 +259,15 @@ def test_ctrl_c_taken_by_another_thread_of_the_parent_still_stops_it_promptly(tm
     marker = f"HEATBENCH_FAULT_TEST={uuid.uuid4().hex}"
     # numpy's BLAS with a thread of its own in the parent (the tests' process may have set one thread)
     proc, db = start_slow_study(tmp_path, marker, OPENBLAS_NUM_THREADS="2")
-    try:
+
+    def to_another_thread() -> None:
         others = [int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
                   if int(t.name) != proc.pid and not _blocks(proc.pid, int(t.name), signal.SIGINT)]
         if not others:
             pytest.skip("the parent has no other thread that takes SIGINT (one core?)")
-        sent = time.time()
         _tgkill(proc.pid, others[0], signal.SIGINT)
-        try:
-            _, stderr = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"not stopped 30 s after a Ctrl-C to thread {others[0]}: {signal_state(proc.pid)}")
-        stopped = time.time() - sent
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+
+    stderr, stopped = interrupt(proc, to_another_thread, "a Ctrl-C to another thread")
     assert proc.returncode == 130, stderr
     assert stopped < 10  # promptly: not after the running runs
     time.sleep(PARENT_POLL_S + 0.5)
