@@ -194,15 +194,27 @@ def test_stability_estimate_is_found_once_per_system_and_timed() -> None:
     assert rep.eigenvalue == est.eigenvalue
 
 
-def test_stability_estimate_with_the_compiled_kernel_gives_the_scipy_estimate() -> None:
+@pytest.mark.parametrize("name,N,params,layout", [
+    ("sph-brookshaw", 41, {}, "stencil"), ("fo-ssph", 41, {"h_factor": 1.1}, "stencil"),
+    ("msph", 41, {"distribution": "irregular", "gamma": 0.25}, "csr"),  # (h = 1.2 dx: too many offsets)
+    ("msph", 41, {"distribution": "irregular", "gamma": 0.25, "h_factor": 1.1}, "dia")])
+def test_stability_estimate_with_the_compiled_kernel_gives_the_scipy_estimate(name: str, N: int, params: dict,
+                                                                             layout: str) -> None:
+    """The compiled estimate on the kernel's layout (a non-symmetric operator's symmetric part laid out in
+    float32 on row segments, its Lanczos vectors float32 too; in CSR scattered in float64) against scipy's
+    float64 products, on lattices and jittered sets."""
     pytest.importorskip("numba")
-    L = _particle_operator("sph-brookshaw", "plate", 41)
+    L = _particle_operator(name, "plate", N, **params)
     s = _system(L, np.zeros(L.shape[0]))
+    assert compiled_euler(s).format == layout
     compiled_euler(s).warm()
-    lam_kernel = stability_estimate(s).eigenvalue
-    lam_scipy, _, _ = dominant_eigenvalue(L)
-    # the same Krylov space, of I + h L instead of L: the Ritz values agree to round-off over h
-    assert abs(lam_kernel - lam_scipy) <= 1e-8 * abs(lam_scipy)
+    est = stability_estimate(s)
+    lam_scipy, how, _ = dominant_eigenvalue(L)
+    assert est.how == how == ("lanczos" if name == "sph-brookshaw" else "lanczos-symmetric-part")
+    # the same Krylov space, of I + h L instead of L: the Ritz values agree to round-off over h (float64); the
+    # symmetric part's weights and vectors rounded to 24 bits (6e-8 each), grown over its 10-15 steps
+    rtol = 1e-6 if name != "sph-brookshaw" and layout != "csr" else 1e-8
+    assert abs(est.eigenvalue - lam_scipy) <= rtol * abs(lam_scipy)
 
 
 @pytest.mark.parametrize("case", ["brookshaw-2d", "brookshaw-2d-jitter", "msph-2d-jitter", "fo-ssph-3d"])
@@ -230,7 +242,11 @@ def test_lanczos_steps_on_the_kernel_layout_match_the_plain_recurrence(case: str
         # part laid out in row segments has float32 weights, h H's rounded by 2^-24 of its row sums (6e-8)
         rtol, atol = (1e-7, 1e-7) if not symmetric and kernel.format != "csr" else (1e-9, 1e-12)
         assert np.allclose([g[:2] for g in got], [r[:2] for r in reference], rtol=rtol, atol=atol)
-        assert abs(got[1][2]) <= 1e-12 * (abs(got[0][0]) + got[0][1])  # a symmetric M: v_0 . g = 0
+        # a symmetric M: v_0 . g = 0, to round-off; float32 vectors (on a symmetric part's float32 weights) hold
+        # each entry to 2^-24, so the two that make it differ by up to 2^-24 of |v_0| |g| each
+        tol = 1e-12 if steps.dtype == np.float64 else 2.0**-23
+        assert (steps.dtype == np.float32) == (not symmetric and kernel.format != "csr")
+        assert abs(got[1][2]) <= tol * (abs(got[0][0]) + got[0][1])
     if not symmetric:  # on L itself the second step sees the asymmetry (the symmetry test)
         for kernel in layouts:
             steps = KernelLanczos(kernel, h)

@@ -355,8 +355,9 @@ def segment_gershgorin(seg, offs, coef, n, nt):  # pragma: no cover - compiled
 # (coefficients inv_c = 1/c_j and bc = b_{j-1}/c_{j-1}) and returns the sums p . g and q_old . g; the
 # orthogonalisation q <- g - (a/c_j) p then returns |q|^2 = b_j^2, q being p_{j+1} with c_{j+1} = b_j.
 # Two passes over the vectors a step, besides the operator: the cost of about one Euler step.
-#: rows a partial sum of the CSR and orthogonalisation passes (fixed: the sums do not depend on
-#: the number of threads)
+#: rows a partial sum of the CSR passes, their orthogonalisation's and the start's (fixed: the sums do not
+#: depend on the number of threads; on row segments a layout's thread groups, fixed when it is built, hold
+#: the partial sums)
 LANCZOS_CHUNK = 2048
 #: the Lanczos passes may also reassociate sums: their dot products are then vectorised, not a
 #: chain of dependent adds (a pass over 25 000 rows: 38 -> 8 us), and their values, the
@@ -469,11 +470,13 @@ def _combine(p, q, f, t, hh, inv_c, bc, lo, hi):  # pragma: no cover - compiled
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS, boundscheck=False)
 def segment_lanczos(seg, groups, offs, coef, pad, h, p, q, inv_c, bc, tile, acc_size):  # pragma: no cover - compiled
     """:func:`csr_lanczos` with ``L`` as row segments (padded vectors, see :func:`segment_euler`): the
-    rows of each thread group in one pass, its partial sums added in the groups' order."""
+    rows of each thread group in one pass, its partial sums added in the groups' order. The rows' products
+    are summed in the vectors' precision (float32 vectors on float32 weights: eight lanes a vector
+    instruction, not four, and no conversion of each weight; the dot products in float64)."""
     ng = groups.size - 1
     part = np.zeros((ng, 2))
     for g in prange(ng):
-        acc = np.empty(acc_size)
+        acc = np.empty(acc_size, p.dtype)
         d1 = d2 = 0.0
         for s in range(groups[g], groups[g + 1]):
             r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
@@ -488,13 +491,15 @@ def segment_lanczos(seg, groups, offs, coef, pad, h, p, q, inv_c, bc, tile, acc_
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, fastmath=_LANCZOS_FLAGS)
-def lanczos_orthogonalise(q, p, a_c, lo, hi):  # pragma: no cover - compiled
-    """``q <- q - a_c p`` on ``lo:hi``; returns ``|q|^2`` there."""
-    nch = (hi - lo + LANCZOS_CHUNK - 1) // LANCZOS_CHUNK
-    part = np.zeros(nch)
-    for ch in prange(nch):
-        i0 = lo + ch * LANCZOS_CHUNK
-        i1 = min(hi, i0 + LANCZOS_CHUNK)
+def lanczos_orthogonalise(q, p, a_c, shares):  # pragma: no cover - compiled
+    """``q <- q - a_c p`` on the rows ``shares[g]:shares[g + 1]`` of each share ``g``, the product pass's (its
+    chunks in CSR, its thread groups on row segments: each thread updates the rows it has just written, in
+    its own cache; split in chunks of their own, a step cost 1.86 Euler steps where it now costs 1.63, on the
+    plate's 81 x 81 lattice); returns ``|q|^2`` there, the shares' sums added in order."""
+    ns = shares.size - 1
+    part = np.zeros(ns)
+    for ch in prange(ns):
+        i0, i1 = shares[ch], shares[ch + 1]
         qs, ps = q[i0:i1], p[i0:i1]
         ss = 0.0
         for i in range(i1 - i0):
@@ -572,25 +577,27 @@ def _start_weight(d, inv_scale, levels, power):  # pragma: no cover - compiled
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
-def segment_start(seg, offs, coef, out, pad, seed, inv_scale, levels, power):  # pragma: no cover - compiled
+def segment_start(seg, groups, offs, coef, out, pad, seed, inv_scale, levels, power):  # pragma: no cover - compiled
     """:func:`start_vector` of a layout in row segments (into the padded ``out``) times each row's weight from its
-    diagonal (:func:`_start_weight`), a segment at a time; returns the sum of squares (the segments' in order)."""
+    diagonal (:func:`_start_weight`), a segment at a time, each thread group's segments by one thread (the rows
+    its steps then take); returns the sum of squares (the segments' in order)."""
     ns = seg.shape[0]
     part = np.zeros(ns)
     key = _start_key(seed)
-    for s in prange(ns):
-        r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
-        k = _last_at_most(offs, k0, k1, 0)
-        os = out[pad + r0:pad + r0 + m]  # (views: no index wraparound tests, vectorised)
-        if k >= k0 and offs[k] == 0 and rs != 0:  # rows of their own: a weight a row
-            ds = coef[c0 + (k - k0) * rs:c0 + (k - k0) * rs + m]
-            for r in range(m):
-                os[r] = _start_entry(key, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
-        else:  # a shared pattern's diagonal, or none
-            w = _start_weight(coef[c0 + k - k0] if k >= k0 and offs[k] == 0 else 0.0, inv_scale, levels, power)
-            for r in range(m):
-                os[r] = _start_entry(key, r0 + r) * w
-        part[s] = _sum_of_squares(os, 0, m)
+    for g in prange(groups.size - 1):
+        for s in range(groups[g], groups[g + 1]):
+            r0, m, k0, k1, c0, rs = seg[s, 0], seg[s, 1], seg[s, 2], seg[s, 3], seg[s, 4], seg[s, 5]
+            k = _last_at_most(offs, k0, k1, 0)
+            os = out[pad + r0:pad + r0 + m]  # (views: no index wraparound tests, vectorised)
+            if k >= k0 and offs[k] == 0 and rs != 0:  # rows of their own: a weight a row
+                ds = coef[c0 + (k - k0) * rs:c0 + (k - k0) * rs + m]
+                for r in range(m):
+                    os[r] = _start_entry(key, r0 + r) * _start_weight(ds[r], inv_scale, levels, power)
+            else:  # a shared pattern's diagonal, or none
+                w = _start_weight(coef[c0 + k - k0] if k >= k0 and offs[k] == 0 else 0.0, inv_scale, levels, power)
+                for r in range(m):
+                    os[r] = _start_entry(key, r0 + r) * w
+            part[s] = _sum_of_squares(os, 0, m)
     return _ordered_sum(part)
 
 
@@ -612,24 +619,24 @@ def csr_start(indptr, indices, data, out, seed, inv_scale, levels, power):  # pr
 
 
 @numba.njit(inline="always")
-def _lanczos_scalars(d1, d2, q, p, st, lo, hi, out, j):  # pragma: no cover - compiled
+def _lanczos_scalars(d1, d2, q, p, st, shares, out, j):  # pragma: no cover - compiled
     """The step's ``alpha`` and ``orth`` from the product pass's sums, the orthogonalisation pass
     (``beta``), the state ``st = (c, c_prev, b)`` moved on and the step's row ``out[j]``."""
     c, c_prev = st[0], st[1]
     a = d1 / c
-    b = math.sqrt(lanczos_orthogonalise(q, p, a / c, lo, hi))
+    b = math.sqrt(lanczos_orthogonalise(q, p, a / c, shares))
     st[0], st[1], st[2] = b, c, b
     out[j, 0], out[j, 1], out[j, 2] = a, b, d2 / c_prev
 
 
 @numba.njit(cache=True, nogil=True)
-def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, t, ab, rule, k_min, rtol, check, ends,
-                      work):  # pragma: no cover - compiled
+def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, t, shares, ab, rule, k_min, rtol,
+                      check, ends, work):  # pragma: no cover - compiled
     """Up to ``len(ab)`` Lanczos steps (:class:`KernelLanczos`) on a CSR operator, compiled end to end, their rows
-    ``(alpha, beta, orth)`` into ``ab``; ``pq[cur]`` is ``p``. With ``rule``, ``ab`` holds every step from the first
-    and the steps stop by :func:`~.lanczos.lanczos_status` (``k_min``, ``rtol``, ``check``; ``ends``, ``work``).
-    Returns ``(cur, steps taken, status)`` (status 1 also after a zero ``beta``)."""
-    n = indptr.size - 1
+    ``(alpha, beta, orth)`` into ``ab``; ``pq[cur]`` is ``p``, ``shares`` the orthogonalisation's rows
+    (:func:`lanczos_orthogonalise`). With ``rule``, ``ab`` holds every step from the first and the steps stop by
+    :func:`~.lanczos.lanczos_status` (``k_min``, ``rtol``, ``check``; ``ends``, ``work``). Returns
+    ``(cur, steps taken, status)`` (status 1 also after a zero ``beta``)."""
     for j in range(ab.shape[0]):
         if st[0] == 0.0:
             return cur, j, 1
@@ -639,7 +646,7 @@ def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, 
             d1, d2 = csr_lanczos_symmetric_part(indptr, indices, data, h, p, q, inv_c, bc, f, t)
         else:
             d1, d2 = csr_lanczos(indptr, indices, data, h, p, q, inv_c, bc)
-        _lanczos_scalars(d1, d2, q, p, st, 0, n, ab, j)
+        _lanczos_scalars(d1, d2, q, p, st, shares, ab, j)
         cur = 1 - cur
         if rule:
             status = lanczos_status(ab, j + 1, k_min, rtol, check, ends, work)
@@ -649,8 +656,8 @@ def csr_lanczos_steps(indptr, indices, data, h, pq, cur, st, symmetric_part, f, 
 
 
 @numba.njit(cache=True, nogil=True)
-def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile, acc_size, ab, rule, k_min, rtol,
-                          check, ends, work):  # pragma: no cover - compiled
+def segment_lanczos_steps(seg, groups, offs, coef, pad, shares, h, pq, cur, st, tile, acc_size, ab, rule, k_min,
+                          rtol, check, ends, work):  # pragma: no cover - compiled
     """:func:`csr_lanczos_steps` with ``L`` as row segments (padded vectors; a symmetric part is a layout
     of its own, :meth:`CompiledEuler.symmetric_part`)."""
     for j in range(ab.shape[0]):
@@ -658,7 +665,7 @@ def segment_lanczos_steps(seg, groups, offs, coef, pad, n, h, pq, cur, st, tile,
             return cur, j, 1
         p, q = pq[cur], pq[1 - cur]
         d1, d2 = segment_lanczos(seg, groups, offs, coef, pad, h, p, q, 1.0 / st[0], st[2] / st[1], tile, acc_size)
-        _lanczos_scalars(d1, d2, q, p, st, pad, pad + n, ab, j)
+        _lanczos_scalars(d1, d2, q, p, st, shares, ab, j)
         cur = 1 - cur
         if rule:
             status = lanczos_status(ab, j + 1, k_min, rtol, check, ends, work)
@@ -1011,7 +1018,11 @@ class KernelLanczos:
     operator's steps run with; the two vectors live in ``work`` (flat, at least twice the padded
     length; another instance's ``work``: memory already mapped) or a new array, kept as ``work``.
     On row segments the symmetric part is a layout of its own (:meth:`CompiledEuler.symmetric_part`,
-    built here; ``ValueError`` where it would take more than ``max_bytes``). A CSR product adds
+    built here; ``ValueError`` where it would take more than ``max_bytes``), of float32 weights, and the
+    vectors are float32 too (their dot products summed in float64): a product then runs eight lanes a
+    vector instruction, 0.61 Euler steps where float64 vectors took 0.92 (msph's jittered 161 x 161 set;
+    the estimate 1.10 -> 0.88 of 20 steps, at 321 x 321 1.08 -> 0.78), and the estimate moves by about
+    1e-8 of itself, against the 3 % margin. A CSR product adds
     ``L^T p`` instead, scattered by each of two shares of rows into a vector of its own, and one pass
     that adds them (:func:`csr_lanczos_symmetric_part`; two shares at any thread count, so that the
     sums do not depend on it): on msph's jittered sets a step costs 1.17-1.27 Euler steps, where
@@ -1030,19 +1041,23 @@ class KernelLanczos:
         self.products_per_step = 2 if self.symmetric_part else 1  # by L, or by L and L^T (CSR's symmetric part)
         size = op.n if op.format == "csr" else op.size
         lo = 0 if op.format == "csr" else op.pad
-        if work is not None and work.size >= 2 * size:  # another run's vectors (their pages already mapped)
-            self.work = work
-            work[:2 * size] = 0.0
+        #: the vectors' precision: that of the weights on row segments (a symmetric part's, float32, see
+        #: :meth:`CompiledEuler.symmetric_part`), else float64
+        self.dtype = np.dtype(np.float64 if op.format == "csr" else op.coef.dtype)
+        if work is not None and work.nbytes >= 2 * size * self.dtype.itemsize:  # another run's vectors (their
+            self.work = work.view(self.dtype)  # pages already mapped)
+            self.work[:2 * size] = 0.0
         else:
-            self.work = np.zeros(2 * size)
+            self.work = np.zeros(2 * size, self.dtype)
         self.pq, self.cur = self.work[:2 * size].reshape(2, size), 0  # p = pq[cur], q the other
+        self.shares = op.shares  # (the orthogonalisation's rows, the product's: its chunks or thread groups)
         # a random start (:func:`~.integrators.start_vector`) weighted toward the rows of large diagonal
         # (:func:`~.integrators.start_weights`)
         inv = 1.0 / op.scale if op.scale > 0.0 else 0.0
         if op.format == "csr":
             ss = csr_start(op.indptr, op.indices, op.data, self.pq[0], seed, inv, float(START_LEVELS), int(START_POWER))
         else:
-            ss = segment_start(op.seg, op.offsets, op.coef, self.pq[0], lo, seed, inv, float(START_LEVELS),
+            ss = segment_start(op.seg, op.groups, op.offsets, op.coef, self.pq[0], lo, seed, inv, float(START_LEVELS),
                                int(START_POWER))
         self.st = np.array([math.sqrt(ss), 1.0, 0.0])  # (c, c_prev, b)
         # CSR's symmetric part: L p, and L^T p in parts, one a share of rows
@@ -1055,10 +1070,10 @@ class KernelLanczos:
         op, ends, work = self.op, np.zeros(4), np.empty(2 * ab.shape[0])
         if op.format == "csr":
             self.cur, done, status = csr_lanczos_steps(op.indptr, op.indices, op.data, self.h, self.pq, self.cur,
-                                                       self.st, self.symmetric_part, self.f, self.t, ab, rule,
-                                                       k_min, rtol, check, ends, work)
+                                                       self.st, self.symmetric_part, self.f, self.t, self.shares, ab,
+                                                       rule, k_min, rtol, check, ends, work)
         else:
-            self.cur, done, status = segment_lanczos_steps(op.seg, op.groups, op.offsets, op.coef, op.pad, op.n,
+            self.cur, done, status = segment_lanczos_steps(op.seg, op.groups, op.offsets, op.coef, op.pad, self.shares,
                                                            self.h, self.pq, self.cur, self.st, op.tile, op.acc_size,
                                                            ab, rule, k_min, rtol, check, ends, work)
         return done, status, ends
@@ -1145,6 +1160,9 @@ class CompiledEuler:
             self.indices = A.indices.astype(np.uint32 if n < 2**32 else np.uint64)
             self.data = A.data
             self._bytes = self.data.nbytes + self.indices.nbytes + self.indptr.nbytes
+            #: the rows of the Lanczos orthogonalisation's shares (:func:`lanczos_orthogonalise`): the
+            #: product's chunks
+            self.shares = np.append(np.arange(0, n, LANCZOS_CHUNK), n).astype(np.int64)
             return
         D = np.zeros((n, offsets.size))
         D[rows, np.searchsorted(offsets, offs)] = A.data
@@ -1177,6 +1195,7 @@ class CompiledEuler:
         self.pad = int(max(-offsets.min(), 0)) + 8
         self.size = n + int(max(offsets.max(), 0)) + 2 * self.pad
         self._bytes = self.seg.nbytes + self.offsets.nbytes + self.coef.nbytes
+        self.shares = _group_rows(self.seg, self.groups, n, self.pad)  # (its thread groups' rows)
 
     def symmetric_part(self, block: int = 16384, max_bytes: int | None = None,
                        dtype: npt.DTypeLike = np.float32) -> CompiledEuler | None:
@@ -1219,6 +1238,7 @@ class CompiledEuler:
         H.pad = int(max(U[-1], 0)) + 8
         H.size = self.n + int(max(U[-1], 0)) + 2 * H.pad
         H._bytes = H.seg.nbytes + H.offsets.nbytes + H.coef.nbytes
+        H.shares = _group_rows(H.seg, H.groups, H.n, H.pad)
         return H
 
     @property
@@ -1289,6 +1309,11 @@ class CompiledEuler:
         if self.format == "csr":
             return bool(csr_asymmetric(self.indptr, self.indices, self.data, int(rows), atol))
         return bool(segment_asymmetric(self.seg, self.offsets, self.coef, self.n, int(rows), atol))
+
+
+def _group_rows(seg: npt.NDArray[np.int64], groups: npt.NDArray[np.int64], n: int, pad: int) -> npt.NDArray[np.int64]:
+    """The first padded row of each thread group of a layout in row segments, and ``pad + n``."""
+    return (pad + np.append(seg[:, 0], n)[groups]).astype(np.int64)
 
 
 def _nonzero(row: npt.NDArray) -> npt.NDArray[np.int64]:
