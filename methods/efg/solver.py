@@ -1064,4 +1064,3 @@ class EFGSolver(Solver):
             f"efg: {self.params['nonlinear_solver']} did not converge at t={t_new:g} in {self.params['max_iterations']} "
             f"iterations (last update {change:.3e}, tolerance {tol:g}); reduce dt or raise max_iterations"
         )
-

@@ -769,11 +769,12 @@ def dominant_eigenvalue(A: sparse.spmatrix, kernel: Any = None) -> tuple[complex
     non-symmetric layouts apart before any product; the others by the symmetry test of the first
     two steps. On a non-symmetric ``A`` in row segments the symmetric part is laid out once
     (:meth:`~.kernels_numba.CompiledEuler.symmetric_part`: its shared rows' patterns symmetrised,
-    the rows near other patterns with weights of their own, in float32, its Lanczos vectors float32 too), so
-    that its steps cost what ``A``'s do or less; where that layout would take too much memory, scipy's products. A CSR step adds
-    ``A^T v`` instead, scattered by each of two shares of rows into a vector of its own (1.15-1.27
-    Euler steps a Lanczos step, no build). Without a kernel, products by scipy (``A^T``: the CSC
-    view of ``A``, no transpose built). Small operators (``n <= 64``): dense eigenvalues.
+    the rows near other patterns with weights of their own, in float32, its Lanczos vectors float32 too),
+    so that its steps cost what ``A``'s do or less; where that layout would take too much memory, scipy's
+    products. A CSR step adds ``A^T v`` instead, scattered by each of two shares of rows into a vector
+    of its own (1.15-1.27 Euler steps a Lanczos step, no build). Without a kernel, products by scipy
+    (``A^T``: the CSC view of ``A``, no transpose built). Small operators (``n <= 64``): dense
+    eigenvalues.
 
     Returns ``(eigenvalue, how, products)`` (products by ``A`` or ``A^T``).
     """

@@ -42,6 +42,8 @@ def largest_weight(A) -> float:  # type: ignore[no-untyped-def]
     """The largest stored weight of the sparse ``A`` in modulus (:func:`methods.linalg.largest_modulus`: no copy of
     the weights), the ``s`` of the start's levels (above) and the scale of the Lanczos steps' ``h``."""
     return largest_modulus(A.data)
+
+
 #: bisection halvings of an end of the spectrum, at most: from Gershgorin's interval (at most a few times
 #: the spread) to the last bit of a double
 BISECTIONS = 64
