@@ -644,6 +644,33 @@ def test_compiled_euler_edge_cases() -> None:
     assert np.isnan(out[30]) and np.isfinite(np.delete(out, 30)).all()
 
 
+WARM_CHECK = """
+import numba
+from scipy import sparse
+from methods.particles import kernels_numba as kn
+L = sparse.diags([[1.0] * 39, [-2.0] * 40, [1.0] * 39], [-1, 0, 1], format="csr")
+for op, kernels in ((kn.CompiledEuler(L), (kn.segment_euler, kn.segment_euler_one_thread)),
+                    (kn.CompiledEuler(L, dia_fill=0.0), (kn.csr_euler, kn.csr_euler_one_thread))):
+    op.warm()
+    print(op.format, numba.get_num_threads(), *[len(k.overloads) for k in kernels])
+"""
+
+
+def test_warm_compiles_the_steps_in_both_thread_forms() -> None:
+    """``CompiledEuler.warm`` readies the parallel kernel and its one-thread form, which the thread chooser
+    times inside a run's solve: in a fresh interpreter (nothing else called), each has one overload after it,
+    and the caller's thread count is back."""
+    pytest.importorskip("numba")
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_NUM_THREADS="2")
+    out = subprocess.run([sys.executable, "-c", WARM_CHECK], capture_output=True, text=True, env=env, check=True,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))).stdout.split("\n")
+    assert out[:2] == ["stencil 2 1 1", "csr 2 1 1"]
+
+
 def test_compiled_euler_with_more_threads_than_rows() -> None:
     # the thread cuts of 3 rows over 4 threads repeat; no empty segment may stop a thread's share
     code = ("import numpy as np, numba; from scipy import sparse\n"

@@ -1286,8 +1286,18 @@ class CompiledEuler:
         return _Stepper(self, u)
 
     def warm(self) -> None:
-        """Compile (or load from the cache) the kernel for this operator's argument types."""
+        """Compile (or load from the cache) the kernel for this operator's argument types, in both forms its
+        steps may take: with the caller's threads and on one thread (:func:`_one_thread`, which the steps'
+        :class:`ThreadChooser` also times), so that neither compiles inside a run's solve (the one-thread
+        form did, 4.7 s of msph's first run on a cold cache)."""
         self.run(np.zeros(self.n), np.zeros(self.n), 0.0, 0)
+        threads = numba.get_num_threads()
+        if threads > 1:
+            numba.set_num_threads(1)
+            try:
+                self.run(np.zeros(self.n), np.zeros(self.n), 0.0, 0)
+            finally:
+                numba.set_num_threads(threads)
 
     def gershgorin(self) -> tuple[float, float]:
         """The ends ``(low, high)`` of the Gershgorin discs of the operator's symmetric part: every
