@@ -197,6 +197,7 @@ def steps_vs_plain() -> None:
     print("\n3. explicit Euler step beside a plain scipy loop u = u + dt * (L @ u + c), plate fo-ssph, h = 1.1 dx")
     sizes, per = [], {"numba": [], "scipy": [], "plain": []}
     stored = {"numba": [], "scipy": []}
+    every: dict[str, list[float]] = {"N": [], "n": [], "numba": []}  # (every size: the fit of numba's step)
     for N in sorted({81, 161, 321, *GROWTH_SIZES}):
         solver = _plate_solver("fo-ssph", N)
         L, c = solver.system.L, solver.system.c(0.0)
@@ -227,6 +228,9 @@ def steps_vs_plain() -> None:
             best["numba"] = min(best["numba"], history.best_time(functools.partial(stepper.advance, c, dt, k), 1) / k)
             best["scipy"] = min(best["scipy"], history.best_time(fused, 1) / k)
             best["plain"] = min(best["plain"], history.best_time(plain, 1) / k)
+        every["N"].append(N)
+        every["n"].append(n)
+        every["numba"].append(best["numba"])
         if N in GROWTH_SIZES:
             sizes.append(n)
             for key in per:
@@ -242,7 +246,23 @@ def steps_vs_plain() -> None:
         del solver, L, c, E, stepper, F, state, b, fused, plain
         gc.collect()
     for key, values in per.items():
-        FIGURES[f"step_growth[{key}]"] = history.growth_line(f"step time, {key}", sizes, values, why=GROWTH_WHY)[0]
+        if key == "numba":  # the stencil layout: a cost a row, and one a lattice line (its boundary rows' own weights)
+            FIGURES["step_growth[numba]"] = history.growth_line(
+                "step time, numba", sizes, values, at_most=1.0 + history.EXPONENT_TOLERANCE,
+                why="stencil: a n + b sqrt(n), one stencil for the interior rows and each lattice line's boundary "
+                    "rows with weights of their own, sub-linear until the interior's term dominates (fit below)")[0]
+        else:
+            FIGURES[f"step_growth[{key}]"] = history.growth_line(f"step time, {key}", sizes, values,
+                                                                 why=GROWTH_WHY)[0]
+    N_all, t_all = np.sqrt(np.array(every["n"], dtype=float)), np.array(every["numba"])
+    A = np.c_[N_all**2, N_all] / t_all[:, None]  # (relative residuals: each size weighs alike)
+    (a, b), *_ = np.linalg.lstsq(A, np.ones(t_all.size), rcond=None)
+    share = b * N_all / t_all
+    print(f"   numba's step fitted over {N_all.size} sizes as a n + b sqrt(n): a = {a * 1e9:.2f} ns a row, b = "
+          f"{b * 1e6:.2f} us a lattice line; the lines' term {share[0]:.0%} of the step at {every['N'][0]:.0f} a side, "
+          f"{share[-1]:.0%} at {every['N'][-1]:.0f}; the fit within {np.max(np.abs(A @ [a, b] - 1.0)):.0%} of each size")
+    FIGURES["step_fit_ns_per_row[numba]"] = a * 1e9
+    FIGURES["step_fit_us_per_line[numba]"] = b * 1e6
     FIGURES["step_memory_growth[numba]"] = history.growth_line(
         "step memory (operator as stored), numba", sizes, stored["numba"], at_most=1.0 + history.EXPONENT_TOLERANCE,
         why="stencil: the boundary rows and four vectors")[0]

@@ -373,7 +373,7 @@ def step_costs() -> None:
     why = {"plain": "linear: memory bound, CSR beyond L3", "scipy": "linear: memory bound, DIA beyond L3",
            "numba": f"its own {min(own) / 1e6:.0f}-{max(own) / 1e6:.0f} MB + four vectors cross the shared L3 over "
                     "these sizes, so its best swings with the host's other tenants (448: 0.30-0.61 ms, exponent 0.78-1.35 "
-                    "in two runs); its linear growth is judged in bench_end_to_end.py section 3"}
+                    "in two runs); its growth is judged in bench_end_to_end.py section 3 (at most linear: a n + b sqrt(n))"}
     for name, values in per.items():
         FIGURES[f"step_growth[{name}]"] = history.growth_line(f"step time, {name}", sizes, values, why=why[name],
                                                               reference=name == "numba")[0]
