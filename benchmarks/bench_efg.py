@@ -180,9 +180,10 @@ def lu_orderings(resolutions: tuple[int, ...], dt: float = 1e-4, solves: int = 2
         return
     nlogn = history.n_log_n_exponent(rows)
     smallest = 12 * min(min(g["fill"]) for g in grow.values()) / 2**20
-    regime = "all beyond it: the solves stream from memory at every size" if smallest > 32 else \
+    l3 = history.l3_mib() or 32.0  # (where the kernel does not say: the largest these hosts had)
+    regime = "all beyond it: the solves stream from memory at every size" if smallest > l3 else \
         "not all beyond it: the smaller solves run (partly) in cache and the exponents are bent up"
-    print(f"  (factors 12 bytes an entry, the smallest {smallest:.0f} MiB against the 32 MiB L3, {regime}; "
+    print(f"  (factors 12 bytes an entry, the smallest {smallest:.0f} MiB against the {l3:.0f} MiB L3, {regime}; "
           f"n log n grows with exponent {nlogn:.2f} over these rows)")
     for ordering, key, why in (
             ("ND", "nd_lu", "2D nested dissection (George 1973), efg's default"),

@@ -74,7 +74,7 @@ import history  # noqa: E402
 
 FIGURES: dict[str, float] = {}
 
-#: particles a side of section 1: 1e5, 3.2e5 and 1e6, all with pairs and operator beyond the 32 MiB L3
+#: particles a side of section 1: 1e5, 3.2e5 and 1e6, all with pairs and operator beyond the L3 (32 MiB on the host of then, 16 MiB on 2026-12-22's)
 #: (at 1e4 they fit in it and the gradient took 0.7 us a particle against 1.5 from 1e5 on)
 ASSEMBLY_SIZES = (317, 562, 1001)
 #: section 2's sizes and steps per timed block; the growth lines use STEP_GROWTH (81: cache-resident, beside them)
@@ -319,7 +319,7 @@ def assembly() -> None:
               f"{r['laplacian_s']:8.2f} {r['total_s']:8.2f} {r['cpu_s']:8.2f} {r['peak_gib']:9.2f} {ratio}")
         prev = r["total_s"]
     print("   (ratio: time over the previous row's, for 3.2x the particles; 3.2 = linear. Target: 1e6 in <= 10 s, <= 4 GiB;"
-          " all sizes' pairs and operator beyond the 32 MiB L3)")
+          f" all sizes' pairs and operator beyond the {history.l3_mib() or 32.0:.0f} MiB L3)")
     n = [r["n"] for r in rows]
     why = "linear: cell lists and pair loops, no sort"
     FIGURES["assembly2d_time_growth"] = history.growth_line("2D assembly time", n, [r["total_s"] for r in rows],

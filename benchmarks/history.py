@@ -114,6 +114,19 @@ def growth_line(label: str, sizes: Sequence[float], values: Sequence[float], tar
     return p, v
 
 
+def l3_mib(path: str | Path = "/sys/devices/system/cpu/cpu0/cache/index3/size") -> float | None:
+    """The last-level (L3) cache of this machine in MiB, from the kernel's ``"16384K"``-style entry; None where
+    it cannot be read (not Linux, no L3)."""
+    try:
+        text = Path(path).read_text().strip().upper()
+    except OSError:
+        return None
+    scale = {"K": 2.0**-10, "M": 1.0, "G": 2.0**10}
+    if text[-1:] in scale and text[:-1].isdigit():
+        return int(text[:-1]) * scale[text[-1]]
+    return int(text) / 2**20 if text.isdigit() else None
+
+
 def machine() -> dict[str, Any]:
     """The machine a run was measured on."""
     model = platform.processor()
@@ -129,7 +142,7 @@ def machine() -> dict[str, Any]:
     except (ValueError, OSError, AttributeError):
         pages = 0
     return {"host": platform.node(), "system": platform.platform(), "cpu": model, "cores": os.cpu_count(),
-            "memory_gib": round(pages / 2**30, 1), "load_average": round(os.getloadavg()[0], 2)}
+            "memory_gib": round(pages / 2**30, 1), "l3_mib": l3_mib(), "load_average": round(os.getloadavg()[0], 2)}
 
 
 def versions() -> dict[str, str]:

@@ -91,3 +91,12 @@ def test_saved_figures_are_rounded_to_six_digits(tmp_path: Path) -> None:
     figures = json.loads(path.read_text().replace("Infinity", "1e999"))["figures"]
     assert figures["x"] == pytest.approx(math.pi * 1e-5, rel=1e-6) and figures["x"] != math.pi * 1e-5
     assert figures["y"] == 0.0
+
+
+@pytest.mark.parametrize("text,mib", [("16384K\n", 16.0), ("32M", 32.0), ("1G", 1024.0), ("33554432", 32.0),
+                                      ("garbage", None), ("", None)])
+def test_l3_size_is_read_from_the_kernels_entry(tmp_path: Path, text: str, mib: float | None) -> None:
+    entry = tmp_path / "size"
+    entry.write_text(text)
+    assert history.l3_mib(entry) == mib
+    assert history.l3_mib(tmp_path / "missing") is None  # (not Linux, or no L3: the benches then say 32 MiB)
