@@ -74,7 +74,8 @@ import history  # noqa: E402
 
 FIGURES: dict[str, float] = {}
 
-#: particles a side of section 1: 1e5, 3.2e5 and 1e6, all with pairs and operator beyond the L3 (32 MiB on the host of then, 16 MiB on 2026-12-22's)
+#: particles a side of section 1: 1e5, 3.2e5 and 1e6, all with pairs and operator beyond the L3 (32 MiB on the host
+#: of then, 16 MiB on 2026-12-22's)
 #: (at 1e4 they fit in it and the gradient took 0.7 us a particle against 1.5 from 1e5 on)
 ASSEMBLY_SIZES = (317, 562, 1001)
 #: section 2's sizes and steps per timed block; the growth lines use STEP_GROWTH (81: cache-resident, beside them)
