@@ -180,7 +180,7 @@ def lu_orderings(resolutions: tuple[int, ...], dt: float = 1e-4, solves: int = 2
         return
     nlogn = history.n_log_n_exponent(rows)
     smallest = 12 * min(min(g["fill"]) for g in grow.values()) / 2**20
-    l3 = history.l3_mib() or 32.0  # (where the kernel does not say: the largest these hosts had)
+    l3 = history.l3_mib() or history.L3_FALLBACK_MIB
     regime = "all beyond it: the solves stream from memory at every size" if smallest > l3 else \
         "not all beyond it: the smaller solves run (partly) in cache and the exponents are bent up"
     print(f"  (factors 12 bytes an entry, the smallest {smallest:.0f} MiB against the {l3:.0f} MiB L3, {regime}; "

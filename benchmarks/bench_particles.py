@@ -320,7 +320,7 @@ def assembly() -> None:
               f"{r['laplacian_s']:8.2f} {r['total_s']:8.2f} {r['cpu_s']:8.2f} {r['peak_gib']:9.2f} {ratio}")
         prev = r["total_s"]
     print("   (ratio: time over the previous row's, for 3.2x the particles; 3.2 = linear. Target: 1e6 in <= 10 s, <= 4 GiB;"
-          f" all sizes' pairs and operator beyond the {history.l3_mib() or 32.0:.0f} MiB L3)")
+          f" all sizes' pairs and operator beyond the {history.l3_mib() or history.L3_FALLBACK_MIB:.0f} MiB L3)")
     n = [r["n"] for r in rows]
     why = "linear: cell lists and pair loops, no sort"
     FIGURES["assembly2d_time_growth"] = history.growth_line("2D assembly time", n, [r["total_s"] for r in rows],

@@ -114,6 +114,10 @@ def growth_line(label: str, sizes: Sequence[float], values: Sequence[float], tar
     return p, v
 
 
+#: the L3 the benchmarks' notes assume where the kernel does not say (the largest these hosts had), MiB
+L3_FALLBACK_MIB = 32.0
+
+
 def l3_mib(path: str | Path = "/sys/devices/system/cpu/cpu0/cache/index3/size") -> float | None:
     """The last-level (L3) cache of this machine in MiB, from the kernel's ``"16384K"``-style entry; None where
     it cannot be read (not Linux, no L3)."""

@@ -99,4 +99,4 @@ def test_l3_size_is_read_from_the_kernels_entry(tmp_path: Path, text: str, mib: 
     entry = tmp_path / "size"
     entry.write_text(text)
     assert history.l3_mib(entry) == mib
-    assert history.l3_mib(tmp_path / "missing") is None  # (not Linux, or no L3: the benches then say 32 MiB)
+    assert history.l3_mib(tmp_path / "missing") is None  # (not Linux, or no L3: the benches then say L3_FALLBACK_MIB)
